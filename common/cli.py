@@ -1,7 +1,70 @@
-"""The `proctor` command line."""
+"""The `proctor` command line: one entry point, one sub-command per job."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
 import sys
 
+TASK_CHOICES = ("active_track", "gauze_retrieve")
 
-def main(argv=None):
-    print("proctor: not yet", file=sys.stderr)
-    return 1
+
+def _single_thread() -> None:
+    """Pin numeric libraries to one thread (must run before numpy/torch are imported)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def cmd_bench_env(args) -> int:
+    _single_thread()
+    from common.bench import bench_env
+
+    result = bench_env(args.task, steps=args.steps, resets=args.resets, seed=args.seed, policy=args.policy)
+    _emit(result, args.json)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """Run each task's scripted operator for a few episodes and say what happened."""
+    from common.demo import run_demo
+
+    return run_demo(episodes=args.episodes, seed=args.seed)
+
+
+def _emit(result: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:>16}: {value:.6g}" if isinstance(value, float) else f"{key:>16}: {value}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="proctor", description="Human-supervised RL for teleoperated surgical robots.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="run the scripted operators on both tasks and report")
+    demo.add_argument("--episodes", type=int, default=3)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=cmd_demo)
+
+    bench = sub.add_parser("bench", help="benchmarks that print JSON")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    env = bench_sub.add_parser("env", help="env steps/s (one process, one thread) and reset time")
+    env.add_argument("--task", choices=TASK_CHOICES, required=True)
+    env.add_argument("--steps", type=int, default=20000)
+    env.add_argument("--resets", type=int, default=50)
+    env.add_argument("--seed", type=int, default=0)
+    env.add_argument("--policy", choices=("random", "operator"), default="random")
+    env.add_argument("--json", action="store_true", help="print one JSON object")
+    env.set_defaults(func=cmd_bench_env)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

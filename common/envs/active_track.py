@@ -273,7 +273,7 @@ class ActiveTrackEnv(gym.Env):
         twist = np.empty(6)
         twist[:3] = R[:, 2] * u_z
         twist[3:] = R @ np.array([w_x, w_y, -wz])
-        J = self.arm.jacobian(self.q)
+        J = self.arm.jacobian(self.q, self._frames)
         JtJ = J.T @ J
         try:
             return np.linalg.solve(JtJ, J.T @ twist)
@@ -281,7 +281,8 @@ class ActiveTrackEnv(gym.Env):
             return np.linalg.pinv(J) @ twist
 
     def _update_camera(self):
-        T = self.arm.fk(self.q)
+        self._frames = self.arm.frames(self.q)
+        T = self._frames[-1]
         self._end_R = T[:3, :3]
         self._end_p = T[:3, 3]
         self._tip_R = self._end_R @ self.arm.tool_T_tip[:3, :3]

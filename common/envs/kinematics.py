@@ -58,6 +58,7 @@ class SerialArm:
         self.tool_T_tip = np.eye(4) if tool_T_tip is None else tool_T_tip
         self.lower = np.array([j.lower for j in joints])
         self.upper = np.array([j.upper for j in joints])
+        self._revolute = np.array([j.kind == REVOLUTE for j in joints])
 
     @property
     def dof(self) -> int:
@@ -79,23 +80,26 @@ class SerialArm:
         """Pose of the tool tip in the RCM frame: last DH frame times the dVRK tooltip offset."""
         return self.fk(q) @ self.tool_T_tip
 
-    def jacobian(self, q) -> np.ndarray:
-        """6 x dof geometric Jacobian (linear; angular) of the last DH frame, in the RCM frame."""
-        frames = self.frames(q)
+    def jacobian(self, q, frames: list[np.ndarray] | None = None) -> np.ndarray:
+        """6 x dof geometric Jacobian (linear; angular) of the last DH frame, in the RCM frame.
+
+        `frames` may pass `self.frames(q)` when the caller already has them.
+        """
+        frames = self.frames(q) if frames is None else frames
         p_end = frames[-1][:3, 3]
+        z = np.array([T[:3, 2] for T in frames]).T  # 3 x dof joint axes
+        r = p_end[:, None] - np.array([T[:3, 3] for T in frames]).T
+        revolute = self._revolute
         J = np.zeros((6, self.dof))
-        for i, (joint, T) in enumerate(zip(self.joints, frames)):
-            z = T[:3, 2]
-            if joint.kind == REVOLUTE:
-                J[:3, i] = np.cross(z, p_end - T[:3, 3])
-                J[3:, i] = z
-            else:
-                J[:3, i] = z
+        # z × r written out: numpy's cross is slow for 3-vectors
+        J[0] = np.where(revolute, z[1] * r[2] - z[2] * r[1], z[0])
+        J[1] = np.where(revolute, z[2] * r[0] - z[0] * r[2], z[1])
+        J[2] = np.where(revolute, z[0] * r[1] - z[1] * r[0], z[2])
+        J[3:] = z * revolute
         return J
 
     def within_limits(self, q) -> bool:
-        q = np.asarray(q, dtype=float)
-        return bool(np.all(q >= self.lower) and np.all(q <= self.upper))
+        return all(lo <= float(v) <= hi for v, lo, hi in zip(q, self.lower, self.upper))
 
     def clip(self, q) -> np.ndarray:
         return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
