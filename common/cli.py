@@ -31,6 +31,28 @@ def cmd_demo(args) -> int:
     return run_demo(episodes=args.episodes, seed=args.seed)
 
 
+def cmd_train(args) -> int:
+    from common.train import TrainConfig, run_training
+
+    learner = {}
+    if args.batch_size:
+        learner["batch_size"] = args.batch_size
+    cfg = TrainConfig(
+        task=args.task, method=args.method, steps=args.steps, seed=args.seed, budget=args.budget,
+        demo_steps=args.demo_steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+        updates_per_step=args.updates_per_step, learning_starts=args.learning_starts,
+        checkpoint_every=args.checkpoint_every, operator_noise=args.operator_noise,
+        operator_delay=args.operator_delay, run_dir=args.run_dir, learner=learner,
+    )
+    import dataclasses
+
+    print("[train] config " + json.dumps(dataclasses.asdict(cfg.resolved())))
+    summary = run_training(cfg)
+    summary.pop("rows")
+    print(json.dumps(summary))
+    return 0
+
+
 def _emit(result: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(result))
@@ -47,6 +69,24 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--episodes", type=int, default=3)
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=cmd_demo)
+
+    train = sub.add_parser("train", help="one single-process training run (resumes from its checkpoint)")
+    train.add_argument("--task", choices=TASK_CHOICES, default="active_track")
+    train.add_argument("--method", choices=("sac", "hi_sac", "ia_sac", "gail_sac"), default="gail_sac")
+    train.add_argument("--steps", type=int, help="env steps (default 10,000 / 40,000)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--budget", type=int, help="human intervention steps (default 500 / 1,000)")
+    train.add_argument("--demo-steps", type=int, help="initial full demonstration (default 0 / 200)")
+    train.add_argument("--eval-every", type=int, help="env steps between evaluations (default 100 / 1,000)")
+    train.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5 / 100)")
+    train.add_argument("--updates-per-step", type=int, default=1)
+    train.add_argument("--learning-starts", type=int, help="random-action warm-up steps (default 500 / 1,000)")
+    train.add_argument("--batch-size", type=int)
+    train.add_argument("--checkpoint-every", type=int, default=2000)
+    train.add_argument("--operator-noise", type=float, default=0.0, help="std of the simulated human's action noise")
+    train.add_argument("--operator-delay", type=int, default=0, help="reaction delay of the simulated human (steps)")
+    train.add_argument("--run-dir", help="default runs/{task}-{method}-b{budget}-s{seed}")
+    train.set_defaults(func=cmd_train)
 
     bench = sub.add_parser("bench", help="benchmarks that print JSON")
     bench_sub = bench.add_subparsers(dest="bench", required=True)

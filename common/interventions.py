@@ -1,0 +1,152 @@
+"""When the simulated human intervenes: a budget of human steps, spent in the first half of training
+with decreasing frequency, in segments that start when the task needs help.
+
+The paper (Section V.C): "the frequency of human intervention is reduced throughout training, and
+all the interventions are done in the first half of the training process"; 500 human steps for
+ActiveTrack, 1,000 / 1,500 / 2,000 for GauzeRetrieve plus about 200 steps of initial full
+demonstration. Here the human may have spent at most `allowance(t)` steps by env step t, a curve
+that rises steeply at first and flattens to the whole budget at the end of the intervention window;
+within that allowance a segment starts when the task's trigger says the agent needs help, and lasts
+until the trigger says the situation is resolved (or the episode ends, or the allowance runs out).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from common.operators.base import Operator
+
+
+@dataclass(frozen=True)
+class InterventionSchedule:
+    """Budget and timing of human interventions over a training run.
+
+    budget: human steps allowed after the initial demonstration.
+    total_steps: env steps of the whole run; interventions end at `window * total_steps`.
+    demo_steps: initial full demonstration (whole episodes, at least this many steps), not counted
+        in `budget`.
+    """
+
+    budget: int
+    total_steps: int
+    demo_steps: int = 0
+    window: float = 0.5
+
+    def __post_init__(self):
+        if self.budget < 0 or self.demo_steps < 0:
+            raise ValueError("budget and demo_steps must be >= 0")
+        if self.total_steps <= 0 or not 0 < self.window <= 1:
+            raise ValueError("total_steps must be positive and window in (0, 1]")
+
+    def allowance(self, step: int) -> float:
+        """Human steps (beyond the demonstration) that may have been spent by env step `step`.
+
+        Rate ∝ (1 − x) on x = step / window-end: frequency falls linearly to zero at the window end.
+        """
+        end = self.window * self.total_steps
+        x = min(max(step, 0) / end, 1.0)
+        return self.budget * (1.0 - (1.0 - x) ** 2)
+
+
+class ActiveTrackTrigger:
+    """The cube is about to leave the view: help until it is near the image centre again."""
+
+    def __init__(self, edge: float = 0.65, recentred: float = 0.15, max_segment: int = 40):
+        self.edge, self.recentred, self.max_segment = edge, recentred, max_segment
+
+    def needs_help(self, obs: np.ndarray, episode_step: int) -> bool:
+        c_x, c_y = float(obs[7]), float(obs[8])
+        return obs[6] < 0.5 or max(abs(c_x), abs(c_y)) > self.edge
+
+    def resolved(self, obs: np.ndarray, segment_steps: int) -> bool:
+        return math.hypot(float(obs[7]), float(obs[8])) < self.recentred or segment_steps >= self.max_segment
+
+
+class GauzeRetrieveTrigger:
+    """The agent has not grasped the gauze after `patience` steps of an episode: show it the rest.
+
+    The segment lasts until the episode ends (success or time-out) or `max_segment` steps.
+    """
+
+    def __init__(self, patience: int = 5, max_segment: int = 50):
+        self.patience, self.max_segment = patience, max_segment
+
+    def needs_help(self, obs: np.ndarray, episode_step: int) -> bool:
+        return episode_step >= self.patience
+
+    def resolved(self, obs: np.ndarray, segment_steps: int) -> bool:
+        return segment_steps >= self.max_segment
+
+
+def make_trigger(task: str):
+    key = task.lower().replace("proctor/", "").replace("-v0", "")
+    if key in ("active_track", "activetrack"):
+        return ActiveTrackTrigger()
+    if key in ("gauze_retrieve", "gauzeretrieve"):
+        return GauzeRetrieveTrigger()
+    raise ValueError(f"no intervention trigger for task {task!r}")
+
+
+class SimulatedHuman:
+    """A scripted operator that takes over according to a schedule and a task trigger.
+
+    Call `begin_episode()` at each reset and `action(step, obs)` before each env step: it returns the
+    human action (the agent's is overwritten, Eq. 8) or None (the agent acts).
+    """
+
+    def __init__(self, operator: Operator, schedule: InterventionSchedule, trigger):
+        self.operator, self.schedule, self.trigger = operator, schedule, trigger
+        self.used = 0  # budgeted human steps spent
+        self.demo_used = 0  # demonstration steps spent
+        self.segments = 0
+        self._active = False
+        self._demo_episode = False
+        self._segment_steps = 0
+        self._episode_step = 0
+
+    def begin_episode(self) -> None:
+        self._active = False
+        self._episode_step = 0
+        self._demo_episode = self.demo_used < self.schedule.demo_steps
+        if self._demo_episode:
+            self.operator.reset()
+
+    def action(self, step: int, obs: np.ndarray) -> np.ndarray | None:
+        """The human's action for this env step, or None when the agent acts."""
+        human = self._decide(step, obs)
+        self._episode_step += 1
+        if not human:
+            return None
+        if self._demo_episode:
+            self.demo_used += 1
+        else:
+            self.used += 1
+            self._segment_steps += 1
+        return self.operator.act(obs)
+
+    def _decide(self, step: int, obs: np.ndarray) -> bool:
+        if self._demo_episode:
+            return True
+        allowed = self.used < min(self.schedule.budget, self.schedule.allowance(step))
+        if self._active:
+            if not allowed or self.trigger.resolved(obs, self._segment_steps):
+                self._active = False
+            return self._active
+        if allowed and self.trigger.needs_help(obs, self._episode_step):
+            self._active, self._segment_steps = True, 0
+            self.segments += 1
+            self.operator.reset()
+        return self._active
+
+    @property
+    def intervening(self) -> bool:
+        return self._active or self._demo_episode
+
+    def state_dict(self) -> dict:
+        return {"used": self.used, "demo_used": self.demo_used, "segments": self.segments,
+                "schedule": asdict(self.schedule)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.used, self.demo_used, self.segments = int(state["used"]), int(state["demo_used"]), int(state["segments"])
