@@ -187,9 +187,9 @@ class Run:
             "train_episodes": self.episode,
             "train_camera_losses": self.train_camera_losses,
             "train_successes": self.train_successes,
-            "human_buffer": m.get("buffer_human", 0),
-            "agent_buffer": m.get("buffer_agent", 0),
-            **{f"loss/{k}": v for k, v in m.items() if k.startswith(("loss", "alpha", "d_"))},
+            "human_buffer": m["replay/human"],
+            "agent_buffer": m["replay/agent"],
+            **{k: v for k, v in m.items() if not k.startswith("replay/") and k not in ("policy_version",)},
         }
 
     # ---------------------------------------------------------------- checkpoints
@@ -262,8 +262,12 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def run_training(cfg: TrainConfig, log=print) -> dict:
-    """Run (or resume) one training run to completion; returns a summary with the metrics rows."""
+def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None) -> dict:
+    """Run (or resume) one training run; returns a summary with the metrics rows.
+
+    stop_at: leave early, checkpointed, at the first episode boundary at or after this env step
+    (the summary then says `complete: False`); the same call later resumes from there.
+    """
     run = Run(cfg)
     cfg = run.cfg
     run.dir.mkdir(parents=True, exist_ok=True)
@@ -290,12 +294,16 @@ def run_training(cfg: TrainConfig, log=print) -> dict:
                     log(_progress(row, cfg))
                 if ended:
                     break
-            if run.t >= next_checkpoint or run.t >= cfg.steps:
+            stopping = stop_at is not None and run.t >= stop_at
+            if run.t >= next_checkpoint or run.t >= cfg.steps or stopping:
                 run.save_checkpoint()
                 next_checkpoint = (run.t // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            if stopping and run.t < cfg.steps:
+                log(f"[train] stopping at step {run.t} (checkpointed); run the same command to resume")
+                return {"cell": cell_name(cfg), "complete": False, "env_steps": run.t, "rows": rows}
     elapsed = time.perf_counter() - t0
     summary = summarise(rows, cfg)
-    summary.update(env_steps_per_s=(run.t - t_start) / elapsed if elapsed > 0 else math.nan, run_dir=str(run.dir))
+    summary.update(complete=True, env_steps_per_s=(run.t - t_start) / elapsed if elapsed > 0 else math.nan, run_dir=str(run.dir))
     (run.dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     from common.plots import plot_learning_curve
 
