@@ -53,6 +53,19 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    from common.experiments import aggregate, run_experiment
+
+    profile = "quick" if args.quick else "full"
+    if args.aggregate_only:
+        result = aggregate(args.name, profile, args.results)
+    else:
+        result = run_experiment(args.name, profile, results=args.results, runs=args.runs, jobs=args.jobs,
+                                max_minutes=args.max_minutes, only=args.only)
+    print(json.dumps(result))
+    return 0
+
+
 def _emit(result: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(result))
@@ -87,6 +100,17 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--operator-delay", type=int, default=0, help="reaction delay of the simulated human (steps)")
     train.add_argument("--run-dir", help="default runs/{task}-{method}-b{budget}-s{seed}")
     train.set_defaults(func=cmd_train)
+
+    exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")
+    exp.add_argument("name", choices=("active-track", "gauze-retrieve"))
+    exp.add_argument("--quick", action="store_true", help="fewer seeds, shorter evaluation (~30 min)")
+    exp.add_argument("--jobs", type=int, help="cells run in parallel (default: CPU count)")
+    exp.add_argument("--max-minutes", type=float, help="pause every cell (checkpointed) after this long")
+    exp.add_argument("--only", help="run only cells whose key (method-bBUDGET-sSEED) contains this")
+    exp.add_argument("--results", default="results")
+    exp.add_argument("--runs", default="runs")
+    exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
+    exp.set_defaults(func=cmd_experiment)
 
     bench = sub.add_parser("bench", help="benchmarks that print JSON")
     bench_sub = bench.add_subparsers(dest="bench", required=True)

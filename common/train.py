@@ -262,11 +262,12 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None) -> dict:
+def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None) -> dict:
     """Run (or resume) one training run; returns a summary with the metrics rows.
 
     stop_at: leave early, checkpointed, at the first episode boundary at or after this env step
     (the summary then says `complete: False`); the same call later resumes from there.
+    deadline: the same, at the first episode boundary after this `time.time()`.
     """
     run = Run(cfg)
     cfg = run.cfg
@@ -294,7 +295,7 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None) -> dic
                     log(_progress(row, cfg))
                 if ended:
                     break
-            stopping = stop_at is not None and run.t >= stop_at
+            stopping = (stop_at is not None and run.t >= stop_at) or (deadline is not None and time.time() > deadline)
             if run.t >= next_checkpoint or run.t >= cfg.steps or stopping:
                 run.save_checkpoint()
                 next_checkpoint = (run.t // cfg.checkpoint_every + 1) * cfg.checkpoint_every

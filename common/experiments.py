@@ -1,0 +1,171 @@
+"""`proctor experiment active-track | gauze-retrieve`: the paper's protocol (Sections V-VI), cell by cell.
+
+A cell is one training run: method × budget × seed. Finished cells are kept as JSON under
+`results/<experiment>/<profile>/cells/` (in the repository), cells in progress checkpoint under
+`runs/experiments/…` and resume, so the grid can be completed over several sessions. After each
+invocation the finished cells are aggregated into a CSV, a markdown table and the paper's plots:
+
+- active-track: learning curves mean ± std (Fig. 5), camera-loss failures during evaluation after
+  half of training (Fig. 6, box plot);
+- gauze-retrieve: best-policy success rate per intervention budget (Fig. 7, bar chart).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """The grid of one experiment: which cells, how long, how evaluated."""
+
+    task: str
+    budgets: tuple[int, ...]
+    seeds: tuple[int, ...]
+    steps: int
+    eval_every: int
+    eval_episodes: int
+    methods: tuple[str, ...] = METHODS
+
+
+PROFILES = {
+    ("active-track", "full"): Profile("active_track", (500,), (0, 1, 2), 10_000, 100, 5),
+    ("active-track", "quick"): Profile("active_track", (500,), (0,), 10_000, 200, 3),
+    ("gauze-retrieve", "full"): Profile("gauze_retrieve", (1_000, 1_500, 2_000), (0, 1, 2), 40_000, 1_000, 100),
+    ("gauze-retrieve", "quick"): Profile("gauze_retrieve", (1_000, 2_000), (0,), 12_000, 2_000, 20),
+}
+
+
+def cells(profile: Profile) -> list[dict]:
+    """Train-config fields of every cell; SAC has no human, so it has one cell per seed (budget 0)."""
+    out = []
+    for method in profile.methods:
+        budgets = (0,) if method == "sac" else profile.budgets
+        for budget in budgets:
+            for seed in profile.seeds:
+                out.append(dict(task=profile.task, method=method, budget=budget, seed=seed, steps=profile.steps,
+                                eval_every=profile.eval_every, eval_episodes=profile.eval_episodes))
+    return out
+
+
+def cell_key(c: dict) -> str:
+    return f"{c['method']}-b{c['budget']}-s{c['seed']}"
+
+
+def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None) -> dict:
+    """Train one cell (resuming if it has a checkpoint); on completion write its result JSON."""
+    from common.train import TrainConfig, run_training
+
+    cfg = TrainConfig(**cell, run_dir=run_dir)
+    prefix = f"[{cell_key(cell)}]"
+    out = run_training(cfg, log=lambda msg: print(prefix, msg, flush=True), deadline=deadline)
+    if out.get("complete"):
+        rows = out.pop("rows")
+        record = {"cell": cell, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        tmp = Path(result_path).with_suffix(".tmp")
+        tmp.write_text(json.dumps(record) + "\n")
+        os.replace(tmp, result_path)
+    return {"cell": cell_key(cell), "complete": bool(out.get("complete"))}
+
+
+def run_experiment(name: str, profile_name: str = "full", results: str = "results", runs: str = "runs",
+                   jobs: int | None = None, max_minutes: float | None = None, only: str | None = None,
+                   log=print) -> dict:
+    """Run every unfinished cell of the experiment (in parallel processes), then aggregate."""
+    profile = PROFILES[(name, profile_name)]
+    out_dir = Path(results) / name / profile_name
+    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+    todo = []
+    for c in cells(profile):
+        if only and only not in cell_key(c):
+            continue
+        result_path = out_dir / "cells" / f"{cell_key(c)}.json"
+        if not result_path.exists():
+            todo.append((c, str(Path(runs) / "experiments" / name / profile_name / cell_key(c)), str(result_path)))
+    deadline = time.time() + 60 * max_minutes if max_minutes else None
+    jobs = jobs or os.cpu_count() or 1
+    log(f"[experiment] {name} ({profile_name}): {len(todo)} cell(s) to run, {jobs} at a time -> {out_dir}")
+    finished = 0
+    if todo:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures = [pool.submit(run_cell, c, rd, rp, deadline) for c, rd, rp in todo]
+            for f in as_completed(futures):
+                status = f.result()
+                finished += status["complete"]
+                log(f"[experiment] {status['cell']}: {'done' if status['complete'] else 'paused (resumable)'}")
+    table = aggregate(name, profile_name, results)
+    return {"experiment": name, "profile": profile_name, "ran": len(todo), "finished_now": finished, **table}
+
+
+def load_cells(out_dir: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
+
+
+def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
+    """CSV, markdown table and plots of the finished cells of an experiment."""
+    from common import plots
+
+    profile = PROFILES[(name, profile_name)]
+    out_dir = Path(results) / name / profile_name
+    records = load_cells(out_dir)
+    expected = len(cells(profile))
+    rows = [r["summary"] for r in records]
+    if rows:
+        with (out_dir / "cells.csv").open("w", newline="") as f:
+            fields = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return",
+                      "best_success_rate", "camera_losses_after_half", "train_camera_losses", "interventions",
+                      "demo_steps", "env_steps_per_s"]
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
+    lines = [f"# {name} ({profile_name}): {len(records)} of {expected} cells finished", "",
+             f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
+             f"over {profile.eval_episodes} episodes. Mean ± std over seeds.", "",
+             "| method | budget | seeds | final return | best return | camera losses after half | "
+             "train camera losses | best success rate |",
+             "|---|---|---|---|---|---|---|---|"]
+    for method in METHODS:
+        for (m, budget), recs in sorted(groups.items()):
+            if m != method:
+                continue
+            s = [r["summary"] for r in recs]
+
+            def ms(key):
+                v = np.array([x[key] for x in s], dtype=float)
+                return f"{v.mean():.2f} ± {v.std():.2f}"
+
+            lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
+                         f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} |")
+    (out_dir / "table.md").write_text("\n".join(lines) + "\n")
+    if records and profile.task == "active_track":
+        curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}
+        plots.plot_curves_by_method(curves, out_dir / "learning_curves.png", f"ActiveTrack ({profile_name})")
+        losses = {m: [r["summary"]["camera_losses_after_half"] for (mm, _), recs in groups.items() if mm == m
+                      for r in recs] for m in METHODS}
+        plots.plot_box(losses, out_dir / "camera_losses.png",
+                       f"Camera losses in evaluation after {profile.steps // 2} steps", "episodes that lost the cube")
+    if records and profile.task == "gauze_retrieve":
+        bars: dict[str, dict[int, list[float]]] = {m: {} for m in METHODS}
+        for (m, budget), recs in groups.items():
+            for b in (profile.budgets if m == "sac" else (budget,)):
+                bars[m].setdefault(b, []).extend(r["summary"]["best_success_rate"] for r in recs)
+        plots.plot_bars(bars, out_dir / "success_rate.png", f"GauzeRetrieve best-policy success ({profile_name})",
+                        "success rate")
+        curves = {f"{m} b{b}": [r["rows"] for r in recs] for (m, b), recs in sorted(groups.items())}
+        plots.plot_curves_by_method(curves, out_dir / "learning_curves.png", f"GauzeRetrieve ({profile_name})")
+    return {"cells_finished": len(records), "cells_expected": expected, "table": str(out_dir / "table.md")}
