@@ -1,0 +1,144 @@
+"""Gradient steps per second of our SAC / GAIL-SAC update against stable-baselines3 SAC.
+
+All three run in one process on filled buffers of the same sizes (obs_dim, act_dim, hidden 256x256,
+batch 256, auto-tuned α) with the same torch thread count. CPU speed on shared machines drifts by
+2x over seconds, so the timings are interleaved in `rounds` rounds (ours-SAC, ours-GAIL, SB3, ...)
+and each rate is the median over rounds; ratios are taken per round, then the median.
+
+    .venv/bin/python -m common.bench_learner --steps 200 --rounds 5 --threads 1
+
+SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from common.learner import Learner, LearnerConfig
+
+BUFFER_FILL = 10_000
+
+
+def _random_transitions(n: int, obs_dim: int, act_dim: int, human_fraction: float, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    return {
+        "obs": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "action": rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32),
+        "reward": rng.normal(size=n).astype(np.float32),
+        "next_obs": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "terminated": rng.random(n) < 0.01,
+        "truncated": np.zeros(n, bool),
+        "human": rng.random(n) < human_fraction,
+        "policy_version": np.zeros(n, np.int64),
+    }
+
+
+def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int) -> Learner:
+    cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads)
+    learner = Learner(obs_dim, act_dim, cfg)
+    learner.ingest(_random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0 if method == "sac" else 0.2, 0))
+    return learner
+
+
+def _sb3_model(obs_dim: int, act_dim: int):
+    """An SB3 SAC with the same sizes and a replay buffer filled with random transitions."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import configure
+
+    class _Box(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(obs_dim, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(obs_dim, np.float32), 0.0, False, False, {}
+
+    model = SAC("MlpPolicy", _Box(), batch_size=256, buffer_size=BUFFER_FILL, learning_starts=0,
+                policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=0)
+    model.set_logger(configure(None, []))
+    data = _random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0, 0)
+    rb = model.replay_buffer
+    rb.observations[:] = data["obs"][:, None]
+    rb.next_observations[:] = data["next_obs"][:, None]
+    rb.actions[:] = data["action"][:, None]
+    rb.rewards[:] = data["reward"][:, None]
+    rb.dones[:] = data["terminated"][:, None]
+    rb.full, rb.pos = True, 0
+    return model
+
+
+def _rate(fn, steps: int) -> float:
+    t0 = time.perf_counter()
+    fn(steps)
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_learner(steps: int = 200, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
+                  include_sb3: bool = True, rounds: int = 5, warmup: int = 20) -> dict:
+    """Median gradient steps/s of ours (sac, gail_sac) and SB3 SAC, interleaved over `rounds`."""
+    torch.set_num_threads(threads)
+    runners = {
+        "ours_sac": _our_learner("sac", obs_dim, act_dim, threads).update,
+        "ours_gail_sac": _our_learner("gail_sac", obs_dim, act_dim, threads).update,
+    }
+    sb3_reason = None
+    if include_sb3:
+        try:
+            model = _sb3_model(obs_dim, act_dim)
+            runners["sb3_sac"] = lambda n: model.train(gradient_steps=n, batch_size=256)
+        except ImportError as exc:
+            sb3_reason = f"stable-baselines3 not importable: {exc}"
+    else:
+        sb3_reason = "include_sb3=False"
+    torch.set_num_threads(threads)  # SB3 construction may not touch it, but make sure
+    for fn in runners.values():
+        fn(warmup)
+    per_round = {k: [] for k in runners}
+    for _ in range(rounds):
+        for k, fn in runners.items():
+            per_round[k].append(_rate(fn, steps))
+
+    result = {
+        "config": {"steps": steps, "rounds": rounds, "threads": threads, "obs_dim": obs_dim,
+                   "act_dim": act_dim, "hidden": [256, 256], "batch_size": 256,
+                   "torch": torch.__version__},
+        "steps_per_s": {k: statistics.median(v) for k, v in per_round.items()},
+        "per_round": per_round,
+        "sb3": None,
+    }
+    if "sb3_sac" in runners:
+        import stable_baselines3
+
+        sb3 = per_round["sb3_sac"]
+        result["sb3"] = {"version": stable_baselines3.__version__}
+        result["ratio_vs_sb3"] = {
+            k: statistics.median(a / b for a, b in zip(per_round[k], sb3)) for k in ("ours_sac", "ours_gail_sac")
+        }
+    else:
+        result["sb3_reason"] = sb3_reason
+    return result
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=200, help="gradient steps per timed block")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds (median reported)")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for all three")
+    p.add_argument("--obs-dim", type=int, default=10)
+    p.add_argument("--act-dim", type=int, default=3)
+    p.add_argument("--no-sb3", action="store_true", help="skip the stable-baselines3 measurement")
+    args = p.parse_args(argv)
+    print(json.dumps(bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim,
+                                   not args.no_sb3, args.rounds), indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,552 @@
+"""The transport-free learning core: SAC and its human-guided variants (paper Sections III-IV).
+
+One `Learner(obs_dim, act_dim, LearnerConfig(method=...))` covers the four methods compared in the
+paper; the method only picks loss terms:
+
+=========  =====================================================================================
+sac        plain SAC (Eq. 2-4) on R_A; human-flagged transitions are *rejected* by `ingest`
+           (ValueError): the SAC baseline is defined as training without human intervention.
+hi_sac     plain SAC on R = R_A ∪ R_E; human actions only overwrite agent actions (HIRL).
+ia_sac     SAC on R plus the BC term  ω·E_{(s,a)~R_E} ||π(s) − a||²  (Eq. 9), π(s) = tanh(mean(s)).
+gail_sac   SAC critic on R (Eq. 11); discriminator D trained with BCE on R_E vs R_A (Eq. 10);
+           policy loss adds  −ω·E_{s~R} log D(s, ã),  ã ~ π(·|s) reparameterised (Eq. 12).
+=========  =====================================================================================
+
+One gradient step (`update`) does, in this order:
+  1. (gail_sac, when scheduled) `disc_steps` discriminator steps, each on a batch from R_E and one
+     from R_A; scheduled every `disc_every` updates once R_E holds >= `disc_min_human` transitions.
+  2. critic step on a batch from R: y = r + γ(1 − terminated)(min_i Q̄_i(s', a') − α log π(a'|s')),
+     a' ~ π(·|s'); J_Q = Σ_i ½·mean (Q_i(s, a) − y)²; `truncated` does not cut the bootstrap.
+  3. actor step on the same states: mean(α log π(ã|s) − min_i Q_i(s, ã)) with the just-updated
+     critic, plus the method's imitation term (the GAIL term only once D has been trained).
+  4. temperature step: J(log α) = −mean(log α · (log π(ã|s) + H̄)), H̄ = −|A| by default; α in
+     steps 2-3 is the value before this step.
+  5. Polyak averaging of the target critics with rate τ.
+
+Actions live in the normalised box [-1, 1]^act_dim. Only torch and numpy are imported here; the
+Zenoh service shell converts messages to the dict-of-arrays batches `ingest` takes.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from common.nets import Actor, Discriminator, TwinCritic, polyak_update
+from common.replay import FIELDS, OPTIONAL_FIELDS, DualReplay
+
+METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
+REQUIRED_FIELDS = tuple(k for k in FIELDS if k not in OPTIONAL_FIELDS)
+_FLOAT_FIELDS = ("obs", "action", "reward", "next_obs")
+_BOOL_FIELDS = ("terminated", "truncated", "human")
+_INT_FIELDS = ("policy_version", "actor_id", "seq")
+_TRAIN_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
+_ACTION_TOLERANCE = 1e-5
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class LearnerConfig:
+    """Hyperparameters of the learning core (defaults follow the paper / SB3 SAC)."""
+
+    method: str = "gail_sac"
+    """one of sac, hi_sac, ia_sac, gail_sac"""
+    gamma: float = 0.99
+    """discount factor γ"""
+    tau: float = 0.005
+    """Polyak rate of the target critics"""
+    lr: float = 3e-4
+    """Adam learning rate of actor, critics and temperature"""
+    batch_size: int = 256
+    """transitions per gradient step (each of R, R_E, R_A batches)"""
+    hidden: tuple[int, ...] = (256, 256)
+    """hidden layer widths of actor, critics and discriminator"""
+    init_alpha: float = 1.0
+    """initial entropy temperature α (auto-tuned afterwards)"""
+    target_entropy: float | None = None
+    """entropy target H̄ of the α loss; None means −act_dim"""
+    omega: float = 4.0
+    """imitation weight ω of the BC (ia_sac) and GAIL (gail_sac) terms"""
+    learning_starts: int = 1000
+    """`update` does nothing until R holds this many transitions"""
+    buffer_capacity: int = 1_000_000
+    """capacity of R_A"""
+    human_capacity: int | None = None
+    """capacity of R_E; None means buffer_capacity"""
+    disc_every: int = 1
+    """train the discriminator before every k-th update (gail_sac)"""
+    disc_steps: int = 1
+    """discriminator gradient steps each time it is trained"""
+    disc_min_human: int | None = None
+    """R_E size from which D is trained; None means batch_size"""
+    disc_lr: float | None = None
+    """discriminator learning rate; None means lr"""
+    seed: int = 0
+    """seeds network init, replay sampling and policy noise"""
+    torch_threads: int | None = 1
+    """torch.set_num_threads at construction (process-wide); None leaves it alone"""
+
+    def __post_init__(self):
+        self.hidden = tuple(int(h) for h in self.hidden)
+        problems = []
+        if self.method not in METHODS:
+            problems.append(f"method must be one of {METHODS}, got {self.method!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            problems.append(f"gamma must be in [0, 1], got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            problems.append(f"tau must be in (0, 1], got {self.tau}")
+        for name in ("lr", "init_alpha"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("batch_size", "buffer_capacity", "disc_every", "disc_steps"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.omega < 0:
+            problems.append(f"omega must be >= 0, got {self.omega}")
+        if not self.hidden or min(self.hidden) < 1:
+            problems.append(f"hidden must be non-empty positive widths, got {self.hidden}")
+        if problems:
+            raise ValueError("invalid LearnerConfig: " + "; ".join(problems))
+
+
+# --- Loss terms (pure functions, unit-tested against hand computations) ---
+
+
+def td_target(reward, terminated, q_next_min, logp_next, alpha, gamma: float) -> torch.Tensor:
+    """Soft TD target y = r + γ(1 − terminated)(min_i Q̄_i(s', a') − α log π(a'|s')) (Eq. 2)."""
+    not_done = 1.0 - terminated.to(reward.dtype)
+    return reward + gamma * not_done * (q_next_min - alpha * logp_next)
+
+
+def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Σ_i ½·mean_b (Q_i(s_b, a_b) − y_b)² over the critics; q is [n_critics, B], y is [B] (Eq. 3)."""
+    return 0.5 * (q - y).square().mean(-1).sum()
+
+
+def sac_actor_loss(q_pi_min: torch.Tensor, logp_pi: torch.Tensor, alpha) -> torch.Tensor:
+    """mean(α log π(ã|s) − min_i Q_i(s, ã)) (Eq. 4)."""
+    return (alpha * logp_pi - q_pi_min).mean()
+
+
+def alpha_loss(log_alpha: torch.Tensor, logp_pi: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """−mean(log α · (log π(ã|s) + H̄)), gradient only into log α."""
+    return -(log_alpha * (logp_pi.detach() + target_entropy)).mean()
+
+
+def bc_loss(pi_det: torch.Tensor, action_e: torch.Tensor, omega: float) -> torch.Tensor:
+    """ω · mean_b ||π(s_b) − a_b||² over an R_E batch (Eq. 9, squared L2 summed over action dims)."""
+    return omega * (pi_det - action_e).square().sum(-1).mean()
+
+
+def gail_imitation_loss(logit_pi: torch.Tensor, omega: float) -> torch.Tensor:
+    """−ω · mean log D(s, ã) with D = sigmoid(logit) (Eq. 12); log sigmoid computed stably."""
+    return -omega * F.logsigmoid(logit_pi).mean()
+
+
+def discriminator_loss(logit_human: torch.Tensor, logit_agent: torch.Tensor) -> torch.Tensor:
+    """BCE = −[mean log D(R_E) + mean log(1 − D(R_A))], i.e. Eq. 10 negated (to minimise)."""
+    return F.softplus(-logit_human).mean() + F.softplus(logit_agent).mean()
+
+
+# --- Batch validation ---
+
+
+def validate_batch(batch: Mapping, obs_dim: int, act_dim: int) -> dict[str, np.ndarray]:
+    """Check a dict-of-arrays batch of N transitions and return it cast to storage dtypes.
+
+    Required keys: obs [N, obs_dim], action [N, act_dim] (in [-1, 1]), reward [N], next_obs
+    [N, obs_dim] (real numbers, finite after the float32 cast), terminated/truncated/human [N]
+    (bool, or integers 0/1), policy_version [N] (integers); optional actor_id, seq [N] (integers).
+    Raises ValueError naming every problem; the input is not modified.
+    """
+    if not isinstance(batch, Mapping):
+        raise ValueError(f"batch must be a mapping of field name -> array, got {type(batch).__name__}")
+    missing = [k for k in REQUIRED_FIELDS if k not in batch]
+    unknown = [k for k in batch if k not in FIELDS]
+    if missing or unknown:
+        raise ValueError(f"batch keys: missing {missing}, unknown {unknown}; expected {list(FIELDS)}")
+    arrays = {k: np.asarray(v) for k, v in batch.items()}
+    reward = arrays["reward"]
+    if reward.ndim != 1:
+        raise ValueError(f"reward must have shape [N], got {reward.shape}")
+    n = reward.shape[0]
+    want = {"obs": (n, obs_dim), "action": (n, act_dim), "next_obs": (n, obs_dim)}
+    problems, out = [], {}
+    for k, a in arrays.items():
+        shape = want.get(k, (n,))
+        if a.shape != shape:
+            problems.append(f"{k}: shape {a.shape}, expected {shape}")
+            continue
+        kind = a.dtype.kind
+        if k in _FLOAT_FIELDS:
+            if kind not in "fiu":
+                problems.append(f"{k}: dtype {a.dtype} is not real-valued")
+                continue
+            with np.errstate(over="ignore", invalid="ignore"):
+                cast = a.astype(np.float32)
+            if not np.isfinite(cast).all():
+                problems.append(f"{k}: {int((~np.isfinite(cast)).sum())} non-finite value(s) (after float32 cast)")
+                continue
+            if k == "action":
+                if np.abs(cast).max(initial=0.0) > 1.0 + _ACTION_TOLERANCE:
+                    problems.append(f"action: values outside [-1, 1] (max |a| = {np.abs(cast).max():.4g}); "
+                                    "actions must be normalised")
+                    continue
+                cast = np.clip(cast, -1.0, 1.0)
+            out[k] = cast
+        elif k in _BOOL_FIELDS:
+            if kind == "b":
+                out[k] = a.astype(bool)
+            elif kind in "iu" and np.isin(a, (0, 1)).all():
+                out[k] = a.astype(bool)
+            else:
+                problems.append(f"{k}: must be bool (or integer 0/1), got dtype {a.dtype}")
+        else:  # integer fields
+            if kind not in "iu":
+                problems.append(f"{k}: must be integers, got dtype {a.dtype}")
+            elif kind == "u" and n and a.max() > np.iinfo(np.int64).max:
+                problems.append(f"{k}: values overflow int64")
+            else:
+                out[k] = a.astype(np.int64)
+    if problems:
+        raise ValueError(f"invalid batch of {n} transitions: " + "; ".join(problems))
+    return out
+
+
+# --- Acting ---
+
+
+def _act(actor: Actor, obs, deterministic: bool, gen: torch.Generator) -> np.ndarray:
+    """Numpy-in/numpy-out action for one observation [obs_dim] or a batch [B, obs_dim]."""
+    x = np.asarray(obs, dtype=np.float32)
+    single = x.ndim == 1
+    if x.ndim not in (1, 2) or x.shape[-1] != actor.obs_dim:
+        raise ValueError(f"obs must have shape [{actor.obs_dim}] or [B, {actor.obs_dim}], got {x.shape}")
+    t = torch.from_numpy(x[None] if single else x)
+    with torch.no_grad():
+        if deterministic:
+            a = actor.deterministic(t)
+        else:
+            eps = torch.randn(t.shape[0], actor.act_dim, generator=gen)
+            a = actor.sample(t, eps)[0]
+    a = a.numpy()
+    return a[0] if single else a
+
+
+def _actor_weights(actor: Actor) -> dict[str, np.ndarray]:
+    return {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
+
+
+def _load_actor_weights(actor: Actor, weights: Mapping[str, np.ndarray]) -> None:
+    own = actor.state_dict()
+    if set(weights) != set(own):
+        raise ValueError(f"weights keys {sorted(weights)} do not match actor keys {sorted(own)}")
+    for k, v in own.items():
+        if tuple(np.shape(weights[k])) != tuple(v.shape):
+            raise ValueError(f"weights[{k!r}] has shape {np.shape(weights[k])}, expected {tuple(v.shape)}")
+    actor.load_state_dict({k: torch.as_tensor(np.asarray(weights[k], dtype=np.float32)) for k in own})
+
+
+class Policy:
+    """Actor-only policy for actors and evaluators: loads `Learner.weights()`, numpy in/out."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), seed: int = 0):
+        self.actor = Actor(obs_dim, act_dim, hidden)
+        self.actor.requires_grad_(False)
+        self._gen = torch.Generator().manual_seed(seed)
+
+    @classmethod
+    def from_weights(cls, weights: Mapping[str, np.ndarray], seed: int = 0) -> "Policy":
+        """Build a Policy whose sizes are read off the weight shapes of an `Actor`."""
+        layer_ids = sorted({int(k.split(".")[1]) for k in weights if k.endswith(".weight")})
+        shapes = [np.shape(weights[f"net.{i}.weight"]) for i in layer_ids]  # [out, in]
+        obs_dim, act_dim = shapes[0][1], shapes[-1][0] // 2
+        policy = cls(obs_dim, act_dim, [s[0] for s in shapes[:-1]], seed)
+        policy.load_weights(weights)
+        return policy
+
+    def load_weights(self, weights: Mapping[str, np.ndarray]) -> None:
+        _load_actor_weights(self.actor, weights)
+
+    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+        return _act(self.actor, obs, deterministic, self._gen)
+
+
+# --- The learner ---
+
+
+class Learner:
+    """SAC / HI-SAC / IA-SAC / GAIL-SAC learner over a `DualReplay` (see module docstring)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: LearnerConfig | None = None):
+        self.config = cfg = config or LearnerConfig()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        if cfg.torch_threads is not None:
+            torch.set_num_threads(cfg.torch_threads)
+        self.method = cfg.method
+        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.disc_min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
+        self.replay = DualReplay(cfg.buffer_capacity, obs_dim, act_dim, cfg.human_capacity)
+
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.actor = Actor(obs_dim, act_dim, cfg.hidden)
+            self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
+            self.disc = Discriminator(obs_dim, act_dim, cfg.hidden)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), requires_grad=True)
+
+        adam = dict(lr=cfg.lr, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), **adam)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), **adam)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], **adam)
+        self.disc_opt = torch.optim.Adam(self.disc.parameters(), **{**adam, "lr": cfg.disc_lr or cfg.lr})
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+
+        self._np_rng = np.random.default_rng(cfg.seed)
+        self._gen = torch.Generator().manual_seed(cfg.seed)  # update noise
+        self._act_gen = torch.Generator().manual_seed(cfg.seed + 1)  # act() noise
+        self._eps = torch.empty(2, cfg.batch_size, act_dim)
+        self._batches = {src: self._alloc_batch() for src in ("all", "human", "agent")}
+
+        self.updates = 0  # gradient steps done; also the policy version
+        self.disc_updates = 0
+        self.ingested = 0
+        self._last: dict[str, float] = {}
+
+    def _alloc_batch(self):
+        """Preallocated numpy sample buffers and zero-copy torch views of them."""
+        B = self.config.batch_size
+        specs = self.replay.agent.specs
+        arrays = {k: np.empty((B, *specs[k][0]), specs[k][1]) for k in _TRAIN_KEYS}
+        return arrays, {k: torch.from_numpy(v) for k, v in arrays.items()}
+
+    def _sample(self, source: str) -> dict[str, torch.Tensor]:
+        arrays, tensors = self._batches[source]
+        self.replay.sample(self.config.batch_size, self._np_rng, source, _TRAIN_KEYS, out=arrays)
+        return tensors
+
+    # --- data in ---
+
+    def ingest(self, batch: Mapping[str, np.ndarray]) -> int:
+        """Validate and store N transitions (all or none); returns N. See `validate_batch`."""
+        clean = validate_batch(batch, self.obs_dim, self.act_dim)
+        n_human = int(clean["human"].sum())
+        if self.method == "sac" and n_human:
+            raise ValueError(f"method 'sac' trains without human intervention but the batch has {n_human} "
+                             "human-flagged transition(s); use method 'hi_sac' to train on them")
+        self.replay.add(clean)
+        self.ingested += len(clean["reward"])
+        return len(clean["reward"])
+
+    # --- training ---
+
+    @property
+    def policy_version(self) -> int:
+        """Number of gradient steps taken; increments by one per update."""
+        return self.updates
+
+    @property
+    def ready(self) -> bool:
+        return len(self.replay) >= max(1, self.config.learning_starts)
+
+    def _disc_scheduled(self) -> bool:
+        return (self.method == "gail_sac" and self.updates % self.config.disc_every == 0
+                and len(self.replay.human) >= max(1, self.disc_min_human) and len(self.replay.agent) > 0)
+
+    def update(self, n: int = 1) -> dict[str, float]:
+        """Take `n` gradient steps (none before `ready`); returns `metrics()` averaged over them."""
+        if not self.ready or n < 1:
+            return self.metrics()
+        logs: dict[str, list[torch.Tensor]] = {}
+        for _ in range(n):
+            if self._disc_scheduled():
+                for _ in range(self.config.disc_steps):
+                    self._discriminator_step(logs)
+            self._gradient_step(logs)
+        # One conversion per call rather than an .item() per loss per step.
+        names = list(logs)
+        means = torch.stack([torch.stack(logs[k]).mean() for k in names]).tolist()
+        self._last.update(zip(names, means))
+        return self.metrics()
+
+    def _discriminator_step(self, logs) -> None:
+        human, agent = self._sample("human"), self._sample("agent")
+        logit_h = self.disc(human["obs"], human["action"])
+        logit_a = self.disc(agent["obs"], agent["action"])
+        loss = discriminator_loss(logit_h, logit_a)
+        self.disc_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.disc_opt.step()
+        self.disc_updates += 1
+        with torch.no_grad():
+            logs.setdefault("loss/discriminator", []).append(loss.detach())
+            logs.setdefault("disc/d_human", []).append(torch.sigmoid(logit_h).mean())
+            logs.setdefault("disc/d_agent", []).append(torch.sigmoid(logit_a).mean())
+            acc = ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5
+            logs.setdefault("disc/accuracy", []).append(acc)
+
+    def _gradient_step(self, logs) -> None:
+        cfg = self.config
+        b = self._sample("all")
+        obs, action, reward, next_obs, terminated = (b[k] for k in _TRAIN_KEYS)
+        eps = self._eps.normal_(generator=self._gen)
+        alpha = self.log_alpha.detach().exp()
+
+        # Critic (Eq. 3 / 11).
+        with torch.no_grad():
+            a_next, logp_next, _ = self.actor.sample(next_obs, eps[1])
+            q_next = self.critic_target(next_obs, a_next).min(0).values
+            y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
+        q = self.critic(obs, action)
+        loss_q = critic_loss(q, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+
+        # Actor (Eq. 4, 9 or 12). autograd.grad w.r.t. the actor only: no critic/D weight grads.
+        a_pi, logp_pi, _ = self.actor.sample(obs, eps[0])
+        q_pi = self.critic(obs, a_pi).min(0).values
+        loss_pi = sac_actor_loss(q_pi, logp_pi, alpha)
+        total = loss_pi
+        if self.method == "ia_sac" and len(self.replay.human) > 0:
+            human = self._sample("human")
+            loss_bc = bc_loss(self.actor.deterministic(human["obs"]), human["action"], cfg.omega)
+            total = total + loss_bc
+            logs.setdefault("loss/bc", []).append(loss_bc.detach())
+        elif self.method == "gail_sac" and self.disc_updates > 0:
+            logit_pi = self.disc(obs, a_pi)
+            loss_im = gail_imitation_loss(logit_pi, cfg.omega)
+            total = total + loss_im
+            logs.setdefault("loss/imitation", []).append(loss_im.detach())
+            logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi.detach()).mean())
+        grads = torch.autograd.grad(total, self._actor_params)
+        for p, g in zip(self._actor_params, grads):
+            p.grad = g
+        self.actor_opt.step()
+
+        # Temperature.
+        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        loss_alpha.backward()
+        self.alpha_opt.step()
+
+        polyak_update(self._target_params, self._critic_params, cfg.tau)
+        self.updates += 1
+
+        logs.setdefault("loss/critic", []).append(loss_q.detach())
+        logs.setdefault("loss/actor", []).append(loss_pi.detach())
+        logs.setdefault("loss/alpha", []).append(loss_alpha.detach())
+        logs.setdefault("alpha", []).append(alpha)
+        logs.setdefault("q/mean", []).append(q.detach().mean())
+        logs.setdefault("policy/entropy", []).append(-logp_pi.detach().mean())
+
+    # --- acting and parameters ---
+
+    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+        """Action(s) in [-1, 1] for obs [obs_dim] or [B, obs_dim]; its own noise stream."""
+        return _act(self.actor, obs, deterministic, self._act_gen)
+
+    def weights(self) -> dict[str, np.ndarray]:
+        """Actor parameters as numpy copies (what actors need); load with `Policy.load_weights`."""
+        return _actor_weights(self.actor)
+
+    def load_weights(self, weights: Mapping[str, np.ndarray]) -> None:
+        """Overwrite the actor with `weights()` output (optimiser state is kept)."""
+        _load_actor_weights(self.actor, weights)
+
+    def metrics(self) -> dict[str, float]:
+        """Latest losses (means over the last `update` call), α, D outputs, sizes and counters."""
+        m = dict(self._last)
+        m["alpha"] = m.get("alpha", float(self.log_alpha.detach().exp()))
+        m.update({
+            "updates": self.updates,
+            "disc_updates": self.disc_updates,
+            "policy_version": self.policy_version,
+            "ingested": self.ingested,
+            "replay/agent": len(self.replay.agent),
+            "replay/human": len(self.replay.human),
+            "replay/total": len(self.replay),
+        })
+        return m
+
+    # --- checkpoints ---
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume exactly; loadable with `torch.load(path)` (weights_only)."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "config": dataclasses.asdict(self.config),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "disc": self.disc.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "disc_opt": self.disc_opt.state_dict(),
+            "replay": _map_arrays(self.replay.state_dict(), torch.from_numpy),
+            "np_rng": self._np_rng.bit_generator.state,
+            "torch_gen": self._gen.get_state(),
+            "act_gen": self._act_gen.get_state(),
+            "counters": {"updates": self.updates, "disc_updates": self.disc_updates, "ingested": self.ingested},
+            "last_metrics": dict(self._last),
+        }
+
+    def load_state_dict(self, state: Mapping) -> None:
+        """Restore `state_dict()`; the config must equal this learner's (torch_threads aside)."""
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"unsupported checkpoint format {state.get('format')!r}")
+        if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
+            raise ValueError(f"checkpoint dims {(state['obs_dim'], state['act_dim'])} != "
+                             f"learner dims {(self.obs_dim, self.act_dim)}")
+        saved = LearnerConfig(**state["config"])
+        diff = [f.name for f in dataclasses.fields(LearnerConfig)
+                if f.name != "torch_threads" and getattr(saved, f.name) != getattr(self.config, f.name)]
+        if diff:
+            raise ValueError(f"checkpoint config differs from this learner's in {diff}; "
+                             "build the learner with Learner.from_state_dict(state)")
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.disc.load_state_dict(state["disc"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.disc_opt.load_state_dict(state["disc_opt"])
+        self.replay.load_state_dict(_map_arrays(state["replay"], lambda t: np.asarray(t)))
+        self._np_rng.bit_generator.state = state["np_rng"]
+        self._gen.set_state(state["torch_gen"])
+        self._act_gen.set_state(state["act_gen"])
+        c = state["counters"]
+        self.updates, self.disc_updates, self.ingested = int(c["updates"]), int(c["disc_updates"]), int(c["ingested"])
+        self._last = dict(state.get("last_metrics", {}))
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping, torch_threads: int | None = 1) -> "Learner":
+        """A learner built from the checkpoint's own dims and config, then restored."""
+        config = LearnerConfig(**{**state["config"], "torch_threads": torch_threads})
+        learner = cls(state["obs_dim"], state["act_dim"], config)
+        learner.load_state_dict(state)
+        return learner
+
+
+def _map_arrays(tree, fn):
+    """Apply fn to every array/tensor leaf of a nested dict (numpy <-> torch for checkpoints)."""
+    if isinstance(tree, Mapping):
+        return {k: _map_arrays(v, fn) for k, v in tree.items()}
+    if isinstance(tree, (np.ndarray, torch.Tensor)):
+        return fn(tree)
+    return tree

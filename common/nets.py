@@ -1,0 +1,130 @@
+"""Networks of the learning core: squashed-Gaussian actor, batched twin critics, discriminator.
+
+All networks work in the *normalised* action space [-1, 1]^act_dim (the actor is tanh-squashed);
+environments with other bounds rescale at the edge (see `common/pendulum_check.py`).
+
+- `Actor(obs) -> (mean, log_std)`; `Actor.sample(obs, eps)` gives a reparameterised tanh action and
+  its log-probability; `Actor.deterministic(obs)` gives tanh(mean), the action used by the BC term.
+- `TwinCritic(obs, act) -> [2, B]`: both Q-functions as one ensembled MLP whose weights have shape
+  [2, in, out] and are applied with `torch.baddbmm`, so the twins cost one kernel call per layer.
+- `Discriminator(obs, act) -> [B]` logits; sigmoid(logit) is the probability that the action is human.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+LOG_STD_MIN = -20.0
+LOG_STD_MAX = 2.0
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_LOG_2 = math.log(2.0)
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
+    """Linear/ReLU stack in_dim -> hidden... -> out_dim (no activation on the output)."""
+    layers: list[nn.Module] = []
+    last = in_dim
+    for width in hidden:
+        layers += [nn.Linear(last, width), nn.ReLU()]
+        last = width
+    layers.append(nn.Linear(last, out_dim))
+    return nn.Sequential(*layers)
+
+
+def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor):
+    """Reparameterised tanh-Gaussian sample a = tanh(mean + std * eps) and log pi(a|s), shape [B].
+
+    log pi(a|s) = sum_i [N(u_i; mean_i, std_i) log-density] - sum_i log(1 - tanh(u_i)^2), where the
+    tanh correction uses the stable identity log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)).
+    """
+    u = mean + log_std.exp() * eps
+    action = torch.tanh(u)
+    gauss = -0.5 * eps.square() - log_std - _HALF_LOG_2PI
+    correction = 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
+    log_prob = (gauss - correction).sum(-1)
+    return action, log_prob
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy pi(a|s); log-std clamped to [LOG_STD_MIN, LOG_STD_MAX]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        # One output layer for [mean | log_std] keeps it to one matmul.
+        self.net = mlp(obs_dim, hidden, 2 * act_dim)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: torch.Tensor, eps: torch.Tensor):
+        """(action, log_prob, mean) for standard-normal noise `eps` of shape [B, act_dim]."""
+        mean, log_std = self(obs)
+        action, log_prob = squashed_gaussian(mean, log_std, eps)
+        return action, log_prob, mean
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """pi(s) = tanh(mean(s)), the deterministic action (used for evaluation and the BC term)."""
+        return torch.tanh(self(obs)[0])
+
+
+class EnsembleLinear(nn.Module):
+    """`n` independent linear layers applied at once: x [n, B, in] -> [n, B, out] via baddbmm.
+
+    Initialised like `nn.Linear` (uniform in +-1/sqrt(in) for weight and bias), member by member.
+    """
+
+    def __init__(self, n: int, in_dim: int, out_dim: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_dim)
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class TwinCritic(nn.Module):
+    """Q_1, Q_2 as one ensemble of `n` MLPs on [obs, act]; forward returns [n, B]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2):
+        super().__init__()
+        self.n = n
+        dims = [obs_dim + act_dim, *hidden, 1]
+        self.layers = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, act], dim=-1)
+        return self.forward_joint(x)
+
+    def forward_joint(self, x: torch.Tensor) -> torch.Tensor:
+        """Q-values for a pre-concatenated [B, obs+act] input (skips the cat)."""
+        x = x.unsqueeze(0).expand(self.n, -1, -1)
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < last:
+                x = torch.relu(x)
+        return x.squeeze(-1)
+
+
+class Discriminator(nn.Module):
+    """D(s, a) -> logit; sigmoid(logit) is the predicted probability that `a` is a human action."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.net = mlp(obs_dim + act_dim, hidden, 1)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
+
+
+def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], tau: float) -> None:
+    """target <- tau * source + (1 - tau) * target, in place, one fused foreach call."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target), list(source), tau)
