@@ -27,8 +27,9 @@ Physics: fixed step 1/120 s, `substeps` (8) of them per env step (1/15 s), 20 so
 SurRoL uses 48 substeps of 1/240 s. The arm joints are driven kinematically: velocity motors with a
 very large force reach the IK solution within the env step, then the joints are reset exactly onto
 it. Only the two jaw links, the gauze, the tray and the table collide; the arm links are visual
-only. The jaws are position-controlled joints (SurRoL's torque limit 2, speed capped at 2 rad/s,
-so a full close takes about 3 steps). Resets move the bodies back; the simulation is never rebuilt.
+only. The jaws are position-controlled joints (torque limit 1, half SurRoL's 2; speed capped at
+2 rad/s, so a full close takes about 3 steps); the gauze's contacts are stiff springs (1e4 N/m
+scene), see the constants below for why. Resets move the bodies back; the simulation is never rebuilt.
 
 Action: Box(-1, 1, (3,)) float32 = (dx, dz, jaw). The tip target moves by 1 cm x (dx, dz) (real),
 then is clipped to the workspace x in [-5, 5] cm, z in [0.1, 6] cm above the tray. jaw < 0 closes the
@@ -84,6 +85,11 @@ GAUZE_HALF_EXTENTS = (0.002, 0.001, 0.0015)
 GAUZE_NOISE = (0.01, 0.0005)
 GAUZE_MASS = 0.05
 FRICTION = 1.0
+#: Compliant gauze contact (scene units: N/m, N s/m). With rigid contacts and a few PGS iterations
+#: the squeezing jaws creep through the 2 mm gauze within a few steps; a spring contact gives a
+#: definite equilibrium (the jaws sink about 0.4 mm real into its edges).
+GAUZE_CONTACT_STIFFNESS = 1e4
+GAUZE_CONTACT_DAMPING = 10.0
 #: Jaw collision box (real m; SurRoL 1.4 x 10.2 x 1.8 mm): thickness across, length, width along the axis.
 JAW_BOX = (0.0014, 0.0102, 0.0018)
 #: Jaw link mass and rotational inertia (scene units). The inertia is ~25x the box's own: with
@@ -91,8 +97,9 @@ JAW_BOX = (0.0014, 0.0102, 0.0018)
 #: jaws sink through the 2 mm gauze; the heavier jaw and the velocity cap stop that.
 JAW_MASS = 0.05
 JAW_INERTIA = 1e-3
-#: Jaw position control: maximum torque (SurRoL's 2, scene units), gain, speed cap (rad/s).
-JAW_FORCE = 2.0
+#: Jaw position control: maximum torque (scene N m; SurRoL's 2 squeezes the jaws through the
+#: compliant gauze), gain, speed cap (rad/s; faster jaws tunnel into the gauze in one substep).
+JAW_FORCE = 1.0
 JAW_GAIN = 1.0
 JAW_MAX_VELOCITY = 2.0
 JAW_OPEN = math.radians(40.0)
@@ -297,7 +304,8 @@ class GauzeRetrieveEnv(gym.Env):
         for sx, sy, hx, hy in ((1, 0, 0.002, 0.1), (-1, 0, 0.002, 0.1), (0, 1, 0.06, 0.002), (0, -1, 0.06, 0.002)):
             box((hx, hy, 0.006), _TRAY_COLOUR, (sx * 0.062, sy * 0.102, 0.003), collide=False)
         self._gauze = box(GAUZE_HALF_EXTENTS, _GAUZE_COLOUR, (0.0, 0.0, GAUZE_HALF_EXTENTS[2]), mass=GAUZE_MASS)
-        p.changeDynamics(self._gauze, -1, lateralFriction=FRICTION)
+        p.changeDynamics(self._gauze, -1, lateralFriction=FRICTION, contactStiffness=GAUZE_CONTACT_STIFFNESS,
+                         contactDamping=GAUZE_CONTACT_DAMPING)
         self._psm = self._build_psm()
         self._arm_joints = list(range(6))
         self._jaw_joints = [6, 7]
@@ -535,7 +543,7 @@ class GauzeRetrieveEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         p, S = self._p, SCALING
-        view = p.computeViewMatrix(cameraEyePosition=[0.1 * S, -0.16 * S, 0.12 * S],
+        view = p.computeViewMatrix(cameraEyePosition=[0.05 * S, -0.12 * S, 0.06 * S],
                                    cameraTargetPosition=[0.0, 0.0, 0.02 * S], cameraUpVector=[0, 0, 1])
         proj = p.computeProjectionMatrixFOV(fov=45.0, aspect=1.0, nearVal=0.01 * S, farVal=2.0 * S)
         _, _, rgba, _, _ = p.getCameraImage(RENDER_SIZE, RENDER_SIZE, view, proj,
