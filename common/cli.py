@@ -8,6 +8,19 @@ import sys
 
 TASK_CHOICES = ("active_track", "gauze_retrieve")
 
+#: Commands implemented by a service module with add_arguments(parser) and run(args); the module is
+#: imported only when its command runs, so `proctor train` never pays for zenoh and vice versa.
+SERVICE_COMMANDS = {
+    "up": ("services.up", "run the services of compose.yaml as local processes with an embedded router"),
+    "router": ("services.router.main", "an embedded Zenoh router"),
+    "actor": ("services.actor.main", "an actor: runs a simulated task, streams transitions"),
+    "learner": ("services.learner.main", "the learner: trains, broadcasts weights, checkpoints"),
+    "supervisor": ("services.supervisor.main", "the supervisor: leases, safety oracle, intervention budget"),
+    "evaluator": ("services.evaluator.main", "the evaluator: evaluates new policies, publishes metrics"),
+    "attach": ("services.teleop.main", "attach a teleop station (device) to an actor"),
+    "watch": ("services.evaluator.watch", "live view of the evaluator's metrics and the leases"),
+}
+
 
 def _single_thread() -> None:
     """Pin numeric libraries to one thread (must run before numpy/torch are imported)."""
@@ -77,6 +90,8 @@ def _emit(result: dict, as_json: bool) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="proctor", description="Human-supervised RL for teleoperated surgical robots.")
     sub = parser.add_subparsers(dest="command", required=True)
+    for name, (_, description) in SERVICE_COMMANDS.items():
+        sub.add_parser(name, help=description, add_help=False)  # parsed by run_service_command
 
     demo = sub.add_parser("demo", help="run the scripted operators on both tasks and report")
     demo.add_argument("--episodes", type=int, default=3)
@@ -125,7 +140,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run_service_command(name: str, argv: list[str]) -> int:
+    import importlib
+
+    module_name, description = SERVICE_COMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"proctor {name}", description=description)
+    module.add_arguments(parser)
+    return int(module.run(parser.parse_args(argv)) or 0)
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SERVICE_COMMANDS:
+        return run_service_command(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -1,0 +1,53 @@
+# Proctor on one machine or a cluster. `docker compose up` runs these services in containers with the
+# eclipse/zenoh router; `proctor up` runs the same commands as local processes with an embedded
+# router (it starts the services below except zenoh-router, replicates actor-* with --actors N, and
+# sets the ${PROCTOR_*} variables from its flags). Variables and their defaults:
+#   PROCTOR_TASK (active_track), PROCTOR_METHOD (gail_sac), PROCTOR_STEPS (10000), PROCTOR_SEED (0),
+#   PROCTOR_BUDGET (500), PROCTOR_RUN_DIR (/runs), PROCTOR_PREFIX (proctor).
+x-proctor-env: &proctor-env
+  PROCTOR_ROUTER: tcp/zenoh-router:7447
+  PROCTOR_PREFIX: ${PROCTOR_PREFIX:-proctor}
+
+x-proctor-service: &proctor-service
+  image: proctor:latest
+  build: .
+  environment: *proctor-env
+  volumes: ["./runs:/runs"]
+  depends_on: [zenoh-router]
+  restart: on-failure
+
+services:
+  zenoh-router:
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes: ["./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro"]
+    ports: ["7447:7447/tcp"]
+
+  learner:
+    <<: *proctor-service
+    command: ["proctor", "learner", "--task", "${PROCTOR_TASK:-active_track}", "--method", "${PROCTOR_METHOD:-gail_sac}",
+              "--steps", "${PROCTOR_STEPS:-10000}", "--seed", "${PROCTOR_SEED:-0}", "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/learner"]
+
+  actor-0:
+    <<: *proctor-service
+    command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}"]
+
+  actor-1:
+    <<: *proctor-service
+    command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}"]
+
+  supervisor:
+    <<: *proctor-service
+    command: ["proctor", "supervisor", "--task", "${PROCTOR_TASK:-active_track}", "--budget", "${PROCTOR_BUDGET:-500}",
+              "--total-steps", "${PROCTOR_STEPS:-10000}", "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/supervisor"]
+
+  evaluator:
+    <<: *proctor-service
+    command: ["proctor", "evaluator", "--task", "${PROCTOR_TASK:-active_track}", "--until-env-steps", "${PROCTOR_STEPS:-10000}",
+              "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/evaluator"]
+
+  station:
+    <<: *proctor-service
+    restart: "no"
+    command: ["proctor", "attach", "--actor", "actor-0", "--device", "scripted", "--station-id", "scripted-station",
+              "--steps", "100", "--start-delay", "5"]

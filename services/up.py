@@ -1,0 +1,230 @@
+"""`proctor up`: run the services of compose.yaml as local processes with an embedded Zenoh router.
+
+The same file drives `docker compose up`. Here every service except the Zenoh router image runs as
+a child process (`python -m common.cli …`), with the ${PROCTOR_*} variables of compose.yaml set
+from our flags, PROCTOR_ROUTER pointing at the embedded router, and the `actor-*` services replaced
+by `--actors N` copies of the first. Logs stream to stdout with a `[service]` prefix and to
+`<run-dir>/logs/<service>.log`. The run ends when the learner exits (its --steps are done): the
+evaluator is given time for its last evaluation, then every other process is stopped
+(SIGTERM, then SIGKILL after a grace period). Ctrl-C stops everything the same way.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import yaml
+
+ROUTER_IMAGE = "eclipse/zenoh"
+_VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
+
+
+@dataclass
+class UpConfig:
+    """What `proctor up` runs."""
+
+    compose: str = "compose.yaml"
+    actors: int = 2
+    task: str = "active_track"
+    method: str = "gail_sac"
+    steps: int = 10_000
+    seed: int = 0
+    budget: int | None = None
+    router: str | None = None
+    """endpoint for the embedded router; default a free loopback port"""
+    prefix: str = "proctor"
+    run_dir: str | None = None
+    services: list[str] = field(default_factory=list)
+    """only these services (default: all)"""
+    without: list[str] = field(default_factory=list)
+    """leave these services out (e.g. station)"""
+    grace_s: float = 10.0
+    evaluator_wait_s: float = 60.0
+
+
+def interpolate(value: str, env: dict) -> str:
+    """Compose-style ${VAR} / ${VAR:-default} substitution."""
+    return _VAR.sub(lambda m: env.get(m.group(1)) or (m.group(2) or ""), value)
+
+
+def load_services(cfg: UpConfig, env: dict) -> dict[str, dict]:
+    """The services to run: name -> {command: [...], environment: {...}} after interpolation."""
+    spec = yaml.safe_load(Path(cfg.compose).read_text())
+    out, actor_template = {}, None
+    for name, svc in spec.get("services", {}).items():
+        if str(svc.get("image", "")).startswith(ROUTER_IMAGE):
+            continue
+        command = [interpolate(str(c), env) for c in svc.get("command", [])]
+        environment = {k: interpolate(str(v), env) for k, v in (svc.get("environment") or {}).items()}
+        if name.startswith("actor-"):
+            actor_template = actor_template or (command, environment)
+            continue
+        out[name] = {"command": command, "environment": environment}
+    if actor_template:
+        command, environment = actor_template
+        for i in range(cfg.actors):
+            c = list(command)
+            if "--actor-id" in c:
+                c[c.index("--actor-id") + 1] = f"actor-{i}"
+            out[f"actor-{i}"] = {"command": c, "environment": dict(environment)}
+    if cfg.services:
+        out = {k: v for k, v in out.items() if k in cfg.services or (k.startswith("actor-") and "actor" in cfg.services)}
+    return {k: v for k, v in out.items() if k not in cfg.without}
+
+
+def _python_command(command: list[str]) -> list[str]:
+    """`proctor …` -> this interpreter running the CLI module (works without the venv on PATH)."""
+    if command and command[0] == "proctor":
+        return [sys.executable, "-m", "common.cli", *command[1:]]
+    return command
+
+
+class Service:
+    """A child process with its log pump."""
+
+    def __init__(self, name: str, argv: list[str], env: dict, log_dir: Path, echo):
+        self.name, self.argv = name, argv
+        self.log_path = log_dir / f"{name}.log"
+        self._log = self.log_path.open("w")
+        self.proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     bufsize=1, start_new_session=True)
+        self._pump = threading.Thread(target=self._pump_lines, args=(echo,), daemon=True)
+        self._pump.start()
+
+    def _pump_lines(self, echo) -> None:
+        for line in self.proc.stdout:
+            self._log.write(line)
+            self._log.flush()
+            echo(f"[{self.name}] {line.rstrip()}")
+
+    def running(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig) -> None:
+        if self.running():
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout: float | None) -> int | None:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def close(self) -> None:
+        self._pump.join(timeout=2)
+        self._log.close()
+
+
+def run_up(cfg: UpConfig, echo=print) -> int:
+    from common.transport import free_tcp_endpoint
+
+    endpoint = cfg.router or free_tcp_endpoint()
+    run_dir = Path(cfg.run_dir or f"runs/up-{cfg.task}-{cfg.method}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    variables = {
+        "PROCTOR_TASK": cfg.task, "PROCTOR_METHOD": cfg.method, "PROCTOR_STEPS": str(cfg.steps),
+        "PROCTOR_SEED": str(cfg.seed), "PROCTOR_RUN_DIR": str(run_dir), "PROCTOR_PREFIX": cfg.prefix,
+    }
+    if cfg.budget is not None:
+        variables["PROCTOR_BUDGET"] = str(cfg.budget)
+    services = load_services(cfg, {**os.environ, **variables})
+    base_env = {**os.environ, **variables, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    resolved = {"config": asdict(cfg), "router": endpoint, "run_dir": str(run_dir),
+                "services": {n: _python_command(s["command"]) for n, s in services.items()}}
+    (run_dir / "up.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    echo(f"[up] run directory {run_dir}; router {endpoint}; services: {', '.join(services)}")
+
+    stopping = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stopping.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs: dict[str, Service] = {}
+    try:
+        procs["router"] = Service("router", [sys.executable, "-m", "common.cli", "router", "--listen", endpoint],
+                                  base_env, run_dir / "logs", echo)
+        time.sleep(0.5)
+        for name, svc in services.items():
+            env = {**base_env, **svc["environment"], "PROCTOR_ROUTER": endpoint, "PROCTOR_PREFIX": cfg.prefix}
+            procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo)
+        code = _supervise(procs, stopping, cfg, echo)
+    finally:
+        _stop_all(procs, cfg.grace_s, echo)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    summary = {n: p.proc.returncode for n, p in procs.items()}
+    (run_dir / "exit_codes.json").write_text(json.dumps(summary, indent=2) + "\n")
+    echo(f"[up] done: {json.dumps(summary)}")
+    return code
+
+
+def _supervise(procs: dict[str, Service], stopping: threading.Event, cfg: UpConfig, echo) -> int:
+    """Wait for the learner to finish (or Ctrl-C, or a crash of a core service); return the exit code."""
+    core = [n for n in procs if n in ("router", "learner", "supervisor", "evaluator")]
+    while not stopping.is_set():
+        learner = procs.get("learner")
+        if learner is not None and not learner.running():
+            code = learner.proc.returncode
+            echo(f"[up] learner exited with {code}")
+            evaluator = procs.get("evaluator")
+            if code == 0 and evaluator is not None:
+                if evaluator.wait(cfg.evaluator_wait_s) is None:
+                    echo("[up] evaluator still running; stopping it")
+            return 0 if code == 0 else 1
+        for name in core:
+            p = procs[name]
+            if not p.running() and name != "learner":
+                echo(f"[up] {name} exited with {p.proc.returncode}; stopping the run")
+                return 1
+        if learner is None and all(not p.running() for n, p in procs.items() if n != "router"):
+            return 0
+        time.sleep(0.2)
+    echo("[up] interrupted; stopping services")
+    return 130
+
+
+def _stop_all(procs: dict[str, Service], grace_s: float, echo) -> None:
+    order = [n for n in procs if n != "router"] + (["router"] if "router" in procs else [])
+    for name in order:
+        procs[name].signal(signal.SIGTERM)
+    deadline = time.time() + grace_s
+    for name in order:
+        if procs[name].wait(max(0.0, deadline - time.time())) is None:
+            echo(f"[up] {name} did not stop within {grace_s:.0f} s; killing it")
+            procs[name].signal(signal.SIGKILL)
+            procs[name].wait(5)
+    for p in procs.values():
+        p.close()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--compose", default="compose.yaml")
+    parser.add_argument("--actors", type=int, default=2, help="number of actor processes")
+    parser.add_argument("--task", choices=("active_track", "gauze_retrieve"), default="active_track")
+    parser.add_argument("--method", choices=("sac", "hi_sac", "ia_sac", "gail_sac"), default="gail_sac")
+    parser.add_argument("--steps", type=int, default=10_000, help="total env steps the learner trains for")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--budget", type=int, help="oracle intervention steps (default from compose.yaml)")
+    parser.add_argument("--router", help="endpoint of the embedded router (default: a free loopback port)")
+    parser.add_argument("--prefix", default="proctor")
+    parser.add_argument("--run-dir")
+    parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
+    parser.add_argument("--without", action="append", default=[], help="leave this service out (repeatable)")
+
+
+def run(args) -> int:
+    cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
+                   seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
+                   services=args.only, without=args.without)
+    if cfg.actors < 1:
+        raise SystemExit("--actors must be at least 1")
+    return run_up(cfg)

@@ -1,0 +1,36 @@
+"""compose.yaml is what `proctor up` runs: its services resolve to proctor commands we implement."""
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from common.cli import SERVICE_COMMANDS
+from services.up import UpConfig, interpolate, load_services
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_interpolation_follows_compose_rules():
+    assert interpolate("${A:-x}/y", {}) == "x/y"
+    assert interpolate("${A:-x}/y", {"A": "z"}) == "z/y"
+    assert interpolate("${A}", {}) == ""
+
+
+def test_up_resolves_compose_services_with_replicated_actors():
+    cfg = UpConfig(compose=str(ROOT / "compose.yaml"), actors=3, task="gauze_retrieve", steps=123)
+    services = load_services(cfg, {"PROCTOR_TASK": "gauze_retrieve", "PROCTOR_STEPS": "123", "PROCTOR_RUN_DIR": "/r"})
+    assert sorted(services) == ["actor-0", "actor-1", "actor-2", "evaluator", "learner", "station", "supervisor"]
+    learner = services["learner"]["command"]
+    assert learner[:2] == ["proctor", "learner"] and "gauze_retrieve" in learner and "123" in learner
+    assert learner[learner.index("--run-dir") + 1] == "/r/learner"
+    assert services["actor-2"]["command"][services["actor-2"]["command"].index("--actor-id") + 1] == "actor-2"
+    for svc in services.values():
+        assert svc["command"][1] in SERVICE_COMMANDS
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (Debian's package) not installed")
+def test_docker_compose_validates_the_file():
+    out = subprocess.run(["docker-compose", "-f", str(ROOT / "compose.yaml"), "config"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "eclipse/zenoh" in out.stdout
