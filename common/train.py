@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate_policy  # noqa: F401 (EVAL_SEED_BASE re-exported)
+
 #: Per-task defaults of the paper's protocol (Section V-VI).
 TASK_DEFAULTS = {
     "active_track": dict(steps=10_000, budget=500, demo_steps=0, eval_every=100, eval_episodes=5,
@@ -28,7 +30,6 @@ TASK_DEFAULTS = {
     "gauze_retrieve": dict(steps=40_000, budget=1_000, demo_steps=200, eval_every=1_000, eval_episodes=100,
                            eval_episode_steps=None, learning_starts=1_000),
 }
-EVAL_SEED_BASE = 1_000_000
 
 
 @dataclass
@@ -159,29 +160,14 @@ class Run:
 
     def evaluate(self) -> dict:
         """Deterministic policy on the eval copy of the task, the same seeds at every evaluation."""
-        returns, lost, success = [], 0, 0
-        options = {"episode_steps": self.cfg.eval_episode_steps} if self.cfg.eval_episode_steps else None
-        for i in range(self.cfg.eval_episodes):
-            obs, _ = self.eval_env.reset(seed=EVAL_SEED_BASE + i, options=options)
-            total = 0.0
-            while True:
-                obs, reward, terminated, truncated, info = self.eval_env.step(self.learner.act(obs, deterministic=True))
-                total += reward
-                if terminated or truncated:
-                    break
-            returns.append(total)
-            lost += bool(info.get("camera_lost", False))
-            success += bool(info.get("is_success", False))
+        result = evaluate_policy(self.eval_env, lambda obs: self.learner.act(obs, deterministic=True),
+                                 eval_seeds(self.cfg.eval_episodes), self.cfg.eval_episode_steps)
         m = self.learner.metrics()
         return {
             "env_steps": self.t,
             "learner_steps": self.learner.updates,
             "policy_version": self.learner.policy_version,
-            "return_mean": float(np.mean(returns)),
-            "return_std": float(np.std(returns)),
-            "episodes": len(returns),
-            "camera_losses": lost,
-            "success_rate": success / len(returns),
+            **result,
             "interventions": self.human.used if self.human else 0,
             "demo_steps": self.human.demo_used if self.human else 0,
             "train_episodes": self.episode,
