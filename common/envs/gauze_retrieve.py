@@ -46,7 +46,8 @@ Observation: Box float32 (16,), positions in **cm** in the task frame, angles in
 
 Reward: 100 on the step at which the gauze centre is `LIFT_HEIGHT` (2.5 cm) above its resting height,
 and the episode terminates with `info["is_success"] = True`; else 0. Episodes are truncated after
-`episode_steps` (50, SurRoL's) steps. `info`: `grasped` (the fixed constraint holds the gauze),
+`episode_steps` (50, SurRoL's) steps; `reset(options={"episode_steps": n})` changes it for this and
+later episodes. `info`: `grasped` (the fixed constraint holds the gauze),
 `is_success`, `gauze_height` (gauze centre above its resting height, real metres).
 
 Initial state: tool tip at x ~ U(-5, 5) cm, z ~ U(2, 5) cm, jaw closed (SurRoL's); gauze at
@@ -117,6 +118,11 @@ SOLVER_ITERATIONS = 20
 RENDER_SIZE = 256
 OBS_DIM = 16
 CM = 100.0
+#: Observation bounds (cm, rad): the table is 50 x 60 cm; values beyond (a gauze knocked off the
+#: table) are clipped.
+_PI = np.float32(math.pi)
+OBS_HIGH = np.array([50, 50, 50, _PI, _PI, _PI, _PI, 50, 50, 50, _PI, _PI, _PI, 100, 100, 100], np.float32)
+OBS_LOW = -OBS_HIGH
 
 #: Desired wrist-yaw frame axes in the task/RCM frame: x6, y6 (jaw direction, down), z6 (jaw axis).
 _X6 = (0.0, -1.0, 0.0)
@@ -267,7 +273,7 @@ class GauzeRetrieveEnv(gym.Env):
         if self.substeps < 1 or not self.time_step > 0:
             raise ValueError("substeps must be >= 1 and time_step > 0")
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, (OBS_DIM,), np.float32)
 
         self._p = None
         self._build()
@@ -517,6 +523,7 @@ class GauzeRetrieveEnv(gym.Env):
         tx, ty, tz = self._tip[0] * CM, self._tip[1] * CM, self._tip[2] * CM
         obs = np.array([tx, ty, tz, TIP_EULER[0], TIP_EULER[1], TIP_EULER[2], j7[0] - j6[0],
                         gx, gy, gz, e[0], e[1], e[2], gx - tx, gy - ty, gz - tz], dtype=np.float32)
+        np.clip(obs, OBS_LOW, OBS_HIGH, out=obs)
         self._last_obs = obs
         return obs, pos[2] / SCALING - self._rest_z
 
@@ -558,3 +565,30 @@ class GauzeRetrieveEnv(gym.Env):
             except pybullet.error:
                 pass
             self._p = None
+
+
+def benchmark(steps: int = 20000, seed: int = 0) -> dict:
+    """Env steps per second with uniform random actions (resets included) and the mean reset time."""
+    import time
+
+    env = GauzeRetrieveEnv()
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, (steps, 3)).astype(np.float32)
+    env.reset(seed=seed)
+    resets, reset_time = 0, 0.0
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            t1 = time.perf_counter()
+            env.reset()
+            reset_time += time.perf_counter() - t1
+            resets += 1
+    elapsed = time.perf_counter() - t0
+    env.close()
+    return {"steps": steps, "steps_per_s": steps / elapsed, "resets": resets,
+            "reset_ms": 1000.0 * reset_time / max(resets, 1)}
+
+
+if __name__ == "__main__":  # python -m common.envs.gauze_retrieve
+    print(benchmark())
