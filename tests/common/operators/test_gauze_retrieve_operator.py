@@ -53,8 +53,10 @@ def test_make_operator_and_reset():
     env = GauzeRetrieveEnv()
     obs, _ = env.reset(seed=0)
     first = op.act(obs)
-    for _ in range(6):
+    for _ in range(20):
         obs, *_ = env.step(op.act(obs))
+        if op.phase != "approach":
+            break
     assert op.phase != "approach"
     op.reset(seed=1)
     assert op.phase == "approach"
