@@ -1,0 +1,190 @@
+"""The supervisor's lease table, driven with explicit times (no transport)."""
+import json
+
+import numpy as np
+import pytest
+
+from common.protocol import decode, encode
+from services.supervisor.core import NO_STATION, ORACLE, Supervisor, SupervisorConfig
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def req(actor="a0", station="st1", kind="human"):
+    return {"actor": actor, "station": station, "kind": kind, "sent": 0.0}
+
+
+def hb(actor, station, epoch):
+    return {"actor": actor, "station": station, "epoch": epoch, "sent": 0.0}
+
+
+def state(actor="a0", seq=0, env_steps=0, mode="agent", epoch=0, station=NO_STATION):
+    return {"actor": actor, "seq": seq, "sent": 0.0, "task": "active_track", "obs": np.zeros(10, np.float32),
+            "mode": mode, "epoch": epoch, "station": station, "episode": 0, "step": seq, "env_steps": env_steps,
+            "policy_version": 0, "info": {}}
+
+
+def roundtrip(kind, msg):
+    """Everything the core emits must be a valid wire message."""
+    return decode(kind, encode(kind, msg))
+
+
+def test_exclusive_lease_second_station_refused_holder_renews():
+    sup = Supervisor(SupervisorConfig(ttl=1.0))
+    reply, controls = sup.takeover(req(station="st1"), now=0.0)
+    assert reply["granted"] and reply["epoch"] == 1 and reply["ttl"] == 1.0
+    assert [(c["mode"], c["station"], c["epoch"]) for c in controls] == [("human", "st1", 1)]
+    roundtrip("lease_reply", reply)
+    roundtrip("control", controls[0])
+
+    reply2, controls2 = sup.takeover(req(station="st2"), now=0.1)
+    assert not reply2["granted"] and reply2["reason"] == "held by st1" and controls2 == []
+    assert sup.rejects.snapshot()["held"] == 1
+
+    reply3, controls3 = sup.takeover(req(station="st1"), now=0.9)
+    assert reply3["granted"] and reply3["epoch"] == 1 and reply3["reason"] == "renewed" and controls3 == []
+    assert sup.expire(1.5) == []  # renewed at 0.9: expires at 1.9
+    assert sup.lease("a0").station == "st1"
+
+
+def test_human_preempts_oracle_with_higher_epoch():
+    sup = Supervisor(SupervisorConfig(budget=100, total_steps=100, window=1.0))
+    sup.on_state(state(env_steps=50), now=0.0)  # allowance(50) = 75 > 0
+    r, _ = sup.takeover(req(station=ORACLE, kind="oracle"), now=0.0)
+    assert r["granted"] and sup.lease("a0").kind == "oracle"
+    r2, controls = sup.takeover(req(station="surgeon"), now=0.1)
+    assert r2["granted"] and r2["epoch"] > r["epoch"]
+    assert [(c["mode"], c["station"]) for c in controls][-1] == ("human", "surgeon")
+    assert controls[-1]["epoch"] == r2["epoch"]
+    events = [(e["station"], e["event"]) for e in sup.pop_events()]
+    assert events == [(ORACLE, "start"), (ORACLE, "preempted"), ("surgeon", "start")]
+    # the oracle cannot take it back from a human
+    r3, _ = sup.takeover(req(station=ORACLE, kind="oracle"), now=0.2)
+    assert not r3["granted"] and r3["reason"] == "held by surgeon"
+
+
+def test_reserved_station_and_kind():
+    sup = Supervisor()
+    assert not sup.takeover(req(station=ORACLE, kind="human"), 0.0)[0]["granted"]
+    assert not sup.takeover(req(station="st1", kind="oracle"), 0.0)[0]["granted"]
+    assert not sup.takeover(req(station=NO_STATION), 0.0)[0]["granted"]
+    assert sup.rejects.snapshot()["reserved_station"] == 3
+    with pytest.raises(ValueError):
+        SupervisorConfig(stations=("st1", ORACLE))
+
+
+def test_heartbeat_renews_only_holder_and_epoch_stale_counted():
+    sup = Supervisor(SupervisorConfig(ttl=1.0))
+    epoch = sup.takeover(req(station="st1"), now=0.0)[0]["epoch"]
+    for t in (0.25, 0.5, 0.75, 1.0, 1.25, 1.5):
+        assert sup.heartbeat(hb("a0", "st1", epoch), now=t)
+    assert sup.expire(2.0) == [] and sup.lease("a0") is not None  # last renewal 1.5 -> 2.5
+    assert not sup.heartbeat(hb("a0", "st1", epoch - 1), now=2.1)  # old epoch
+    assert not sup.heartbeat(hb("a0", "st2", epoch), now=2.1)  # not the holder
+    assert not sup.heartbeat(hb("a9", "st1", epoch), now=2.1)  # no such lease
+    assert sup.stale_heartbeats == 3 and sup.rejects.snapshot()["stale_heartbeat"] == 3
+    assert sup.lease("a0").expires == pytest.approx(2.5)  # stale heartbeats renew nothing
+    assert not sup.heartbeat(hb("a0", "st1", epoch), now=2.6)  # too late: expired (not yet swept)
+
+
+def test_expiry_returns_to_agent_with_new_epoch():
+    sup = Supervisor(SupervisorConfig(ttl=1.0))
+    epoch = sup.takeover(req(station="st1"), now=0.0)[0]["epoch"]
+    assert sup.expire(0.99) == []
+    controls = sup.expire(1.01)
+    assert [(c["mode"], c["station"], c["epoch"]) for c in controls] == [("agent", NO_STATION, epoch + 1)]
+    assert sup.lease("a0") is None
+    assert [e["event"] for e in sup.pop_events()] == ["start", "expired"]
+    # free again: another station gets it, with a still higher epoch
+    r = sup.takeover(req(station="st2"), now=1.1)[0]
+    assert r["granted"] and r["epoch"] == epoch + 2
+
+
+def test_release_only_by_holder_with_current_epoch():
+    sup = Supervisor()
+    epoch = sup.takeover(req(station="st1"), now=0.0)[0]["epoch"]
+    r, c = sup.release({"actor": "a0", "station": "st2", "epoch": epoch, "sent": 0.0}, now=0.1)
+    assert not r["granted"] and r["reason"] == "held by st1" and c == []
+    r, c = sup.release({"actor": "a0", "station": "st1", "epoch": epoch - 1, "sent": 0.0}, now=0.1)
+    assert not r["granted"] and "stale epoch" in r["reason"] and c == []
+    r, c = sup.release({"actor": "a0", "station": "st1", "epoch": epoch, "sent": 0.0}, now=0.2)
+    assert r["granted"] and r["epoch"] == epoch + 1
+    assert [(x["mode"], x["epoch"]) for x in c] == [("agent", epoch + 1)]
+    r, _ = sup.release({"actor": "a0", "station": "st1", "epoch": epoch + 1, "sent": 0.0}, now=0.3)
+    assert not r["granted"] and r["reason"] == "not held"
+    assert sup.rejects.snapshot() == {"release_not_holder": 2, "release_stale_epoch": 1}
+
+
+def test_allow_list_and_expected_actors():
+    sup = Supervisor(SupervisorConfig(stations=("st1",), actors=("a0", "a1")))
+    assert sup.takeover(req(station="st1"), 0.0)[0]["granted"]
+    r = sup.takeover(req(actor="a1", station="intruder"), 0.0)[0]
+    assert not r["granted"] and r["reason"] == "unknown station intruder"
+    r = sup.takeover(req(actor="a7", station="st1"), 0.0)[0]
+    assert not r["granted"] and "unknown actor" in r["reason"]
+    # expected actors are known (and republished) from the start
+    assert {c["actor"]: c["mode"] for c in sup.control_messages(0.0)} == {"a0": "human", "a1": "agent"}
+
+
+def test_budget_counts_human_steps_from_states_and_stops_the_oracle_not_a_human(tmp_path):
+    sup = Supervisor(SupervisorConfig(budget=10, total_steps=200, window=0.5, run_dir=str(tmp_path)))
+    sup.on_state(state("a0", 0, env_steps=100), 0.0)
+    sup.on_state(state("a1", 0, env_steps=100), 0.0)
+    assert sup.total_env_steps == 200 and sup.allowance() == pytest.approx(10)
+    r, _ = sup.takeover(req("a0", ORACLE, "oracle"), now=0.0)
+    assert r["granted"]
+    e = r["epoch"]
+    # 6 human-mode steps under the oracle's epoch count; agent-mode and other-epoch states do not
+    for i in range(1, 7):
+        sup.on_state(state("a0", i, env_steps=100 + i, mode="human", epoch=e, station=ORACLE), 0.01 * i)
+    sup.on_state(state("a0", 7, env_steps=108, mode="human", epoch=e - 1, station="x"), 0.07)
+    sup.on_state(state("a1", 1, env_steps=101), 0.07)
+    assert sup.lease("a0").steps == 6 and sup.used == 6 and sup.total_env_steps == 209
+    # a human on a1 spends 5 more: the budget (10) is exceeded, the oracle's lease ends at the next sweep
+    rh, _ = sup.takeover(req("a1", "surgeon"), now=0.1)
+    for i in range(2, 7):
+        sup.on_state(state("a1", i, env_steps=100 + i, mode="human", epoch=rh["epoch"], station="surgeon"), 0.1)
+    assert sup.used == 11 and sup.used_by_kind == {"human": 5, "oracle": 6}
+    assert not sup.oracle_allowed()
+    controls = sup.expire(0.2)
+    assert [(c["actor"], c["mode"]) for c in controls] == [("a0", "agent")]
+    assert sup.lease("a1").station == "surgeon"  # the human keeps it
+    r, _ = sup.takeover(req("a0", ORACLE, "oracle"), now=0.3)
+    assert not r["granted"] and r["reason"] == "intervention budget spent"
+    # humans are never refused for budget
+    r, _ = sup.takeover(req("a0", "surgeon2"), now=0.3)
+    assert r["granted"]
+    budget = roundtrip("leases", sup.leases_message(0.3))["budget"]
+    assert budget["used"] == 11 and budget["budget"] == 10 and budget["total_env_steps"] == 214
+    # events on disk, valid intervention messages
+    sup.close()
+    lines = [json.loads(x) for x in (tmp_path / "interventions.jsonl").read_text().splitlines()]
+    for m in lines:
+        roundtrip("intervention", m)
+    assert [(m["actor"], m["station"], m["event"], m["steps"]) for m in lines] == [
+        ("a0", ORACLE, "start", 0), ("a1", "surgeon", "start", 0), ("a0", ORACLE, "end", 6),
+        ("a0", "surgeon2", "start", 0)]
+
+
+def test_env_steps_survive_actor_restart_and_unknown_epoch_is_superseded():
+    sup = Supervisor()
+    sup.on_state(state(env_steps=40), 0.0)
+    sup.on_state(state(seq=1, env_steps=50), 0.1)
+    sup.on_state(state(seq=0, env_steps=3), 0.2)  # restarted actor counts from 0
+    assert sup.total_env_steps == 53
+    # an actor reporting an epoch the supervisor never issued (supervisor restart) is put back to agent
+    controls = sup.on_state(state(seq=1, env_steps=4, epoch=7, mode="human", station="st9"), 0.3)
+    assert [(c["mode"], c["epoch"]) for c in controls] == [("agent", 8)]
+    r = sup.takeover(req(station="st1"), 0.4)[0]
+    assert r["epoch"] == 9
+
+
+def test_leases_message_and_control_messages_are_valid():
+    sup = Supervisor(SupervisorConfig(actors=("a0", "a1")))
+    sup.takeover(req("a1", "st1"), 0.0)
+    m = roundtrip("leases", sup.leases_message(0.25))
+    rows = {r["actor"]: r for r in m["leases"]}
+    assert rows["a1"]["station"] == "st1" and rows["a1"]["expires_in"] == pytest.approx(0.75)
+    assert rows["a0"]["mode"] == "agent"
+    for c in sup.control_messages(0.3):
+        roundtrip("control", c)
