@@ -302,11 +302,10 @@ class Learner:
         self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), requires_grad=True)
 
         adam = dict(lr=cfg.lr, fused=True)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), **adam)
+        self._pi_params = [*self.actor.parameters(), self.log_alpha]  # actor + temperature
+        self.actor_opt = torch.optim.Adam(self._pi_params, **adam)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), **adam)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], **adam)
         self.disc_opt = torch.optim.Adam(self.disc.parameters(), **{**adam, "lr": cfg.disc_lr or cfg.lr})
-        self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
 
@@ -403,7 +402,7 @@ class Learner:
         # Critic (Eq. 3 / 11).
         with torch.no_grad():
             a_next, logp_next, _ = self.actor.sample(next_obs, eps[1])
-            q_next = self.critic_target(next_obs, a_next).min(0).values
+            q_next = self.critic_target(next_obs, a_next).amin(0)
             y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
         q = self.critic(obs, action)
         loss_q = critic_loss(q, y)
@@ -411,11 +410,14 @@ class Learner:
         loss_q.backward()
         self.critic_opt.step()
 
-        # Actor (Eq. 4, 9 or 12). autograd.grad w.r.t. the actor only: no critic/D weight grads.
+        # Actor (Eq. 4, 9 or 12) and temperature, one autograd.grad call w.r.t. the actor and
+        # log α only, so no critic/discriminator weight gradients are computed. log α shares the
+        # actor's Adam (same lr; Adam is per-element, so this equals a separate optimiser).
         a_pi, logp_pi, _ = self.actor.sample(obs, eps[0])
-        q_pi = self.critic(obs, a_pi).min(0).values
+        q_pi = self.critic(obs, a_pi).amin(0)
         loss_pi = sac_actor_loss(q_pi, logp_pi, alpha)
-        total = loss_pi
+        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
+        total = loss_pi + loss_alpha
         if self.method == "ia_sac" and len(self.replay.human) > 0:
             human = self._sample("human")
             loss_bc = bc_loss(self.actor.deterministic(human["obs"]), human["action"], cfg.omega)
@@ -427,16 +429,10 @@ class Learner:
             total = total + loss_im
             logs.setdefault("loss/imitation", []).append(loss_im.detach())
             logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi.detach()).mean())
-        grads = torch.autograd.grad(total, self._actor_params)
-        for p, g in zip(self._actor_params, grads):
+        grads = torch.autograd.grad(total, self._pi_params)
+        for p, g in zip(self._pi_params, grads):
             p.grad = g
         self.actor_opt.step()
-
-        # Temperature.
-        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        loss_alpha.backward()
-        self.alpha_opt.step()
 
         polyak_update(self._target_params, self._critic_params, cfg.tau)
         self.updates += 1
@@ -493,7 +489,6 @@ class Learner:
             "log_alpha": self.log_alpha.detach().clone(),
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
-            "alpha_opt": self.alpha_opt.state_dict(),
             "disc_opt": self.disc_opt.state_dict(),
             "replay": _map_arrays(self.replay.state_dict(), torch.from_numpy),
             "np_rng": self._np_rng.bit_generator.state,
@@ -524,7 +519,6 @@ class Learner:
             self.log_alpha.copy_(state["log_alpha"])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.disc_opt.load_state_dict(state["disc_opt"])
         self.replay.load_state_dict(_map_arrays(state["replay"], lambda t: np.asarray(t)))
         self._np_rng.bit_generator.state = state["np_rng"]

@@ -25,11 +25,15 @@ _LOG_2 = math.log(2.0)
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
-    """Linear/ReLU stack in_dim -> hidden... -> out_dim (no activation on the output)."""
+    """Linear/ReLU stack in_dim -> hidden... -> out_dim (no activation on the output).
+
+    The ReLUs are in place: each overwrites the fresh Linear output, which saves one activation
+    buffer per layer (autograd keeps the ReLU output for the backward pass).
+    """
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
-        layers += [nn.Linear(last, width), nn.ReLU()]
+        layers += [nn.Linear(last, width), nn.ReLU(inplace=True)]
         last = width
     layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
@@ -41,11 +45,11 @@ def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tens
     log pi(a|s) = sum_i [N(u_i; mean_i, std_i) log-density] - sum_i log(1 - tanh(u_i)^2), where the
     tanh correction uses the stable identity log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)).
     """
-    u = mean + log_std.exp() * eps
+    u = torch.addcmul(mean, log_std.exp(), eps)
     action = torch.tanh(u)
-    gauss = -0.5 * eps.square() - log_std - _HALF_LOG_2PI
-    correction = 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
-    log_prob = (gauss - correction).sum(-1)
+    # Σ_i [−½ε_i² − log σ_i − ½log 2π − 2(log 2 − u_i − softplus(−2u_i))], grouped to cut tensor ops.
+    per_dim = (u + F.softplus(-2.0 * u)).mul_(2.0).sub_(log_std).addcmul_(eps, eps, value=-0.5)
+    log_prob = per_dim.sum(-1) - eps.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2)
     return action, log_prob
 
 
@@ -109,7 +113,7 @@ class TwinCritic(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < last:
-                x = torch.relu(x)
+                x = torch.relu_(x)
         return x.squeeze(-1)
 
 
