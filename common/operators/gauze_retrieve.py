@@ -5,8 +5,8 @@ It reads the tool tip position, the jaw angle, the gauze position and gauze - ti
 does not make it flip between them:
 
 - approach: jaw open, move to a hover point 7 mm above the gauze centre, straight over it;
-- descend: once aligned in x and the jaw is open, lower the tip to 1 mm below the gauze centre
-  (back to approach if x drifts by more than 3 mm);
+- descend: once aligned in x and the jaw is open, lower the tip to 1 mm below the gauze centre or
+  to the lowest height the env allows (back to approach if x drifts by more than 3 mm);
 - close: close the jaw and hold still until the jaw angle stops shrinking (the jaw has squeezed
   the gauze); an empty close (jaw angle ~0) means a miss: back to approach;
 - lift: keep the jaw closed and lift at full speed; if the gauze stays behind (it is more than
@@ -33,6 +33,7 @@ GRASP_BELOW = 0.1  # cm: tip this far below the gauze centre when closing
 ALIGN_IN = 0.1  # cm: |x error| to start descending
 ALIGN_OUT = 0.3  # cm: |x error| that aborts a descent
 DEPTH_TOL = 0.05  # cm: close when the tip is this close to the grasp height
+DESCEND_OVERSHOOT = 1.0  # cm
 JAW_OPEN_MIN = 0.6  # rad: the jaw counts as open
 JAW_EMPTY = 0.05  # rad: closed on nothing
 JAW_SETTLED = 0.01  # rad: a smaller change per step means the jaw has stopped on the gauze
@@ -76,8 +77,8 @@ class GauzeRetrieveOperator(Operator):
 
         if self.phase == "approach":
             return self._move(ex, float(gauze[2]) + HOVER_ABOVE - float(tip[2]), 1.0)
-        if self.phase == "descend":
-            return self._move(ex, grasp_z - float(tip[2]), 1.0)
+        if self.phase == "descend":  # aim below the grasp height: the env's floor clip stops the tip
+            return self._move(ex, grasp_z - DESCEND_OVERSHOOT - float(tip[2]), 1.0)
         if self.phase == "close":
             return np.array([0.0, 0.0, -1.0])
         return np.array([0.0, 1.0, -1.0])  # lift
