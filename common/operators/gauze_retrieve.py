@@ -14,7 +14,7 @@ does not make it flip between them:
 
 Moves are proportional, 0.5 of the remaining error per step (saturating at 1 cm), slower than a
 dead-beat step but stable under a one-step reaction delay. Measured on seeded episodes: 100 % success
-with no noise (about 16 steps), about 92 % with noise_std 0.1, about 100 % with a one-step delay.
+with no noise (about 12 steps), about 93 % with noise_std 0.1, about 100 % with a one-step delay.
 """
 from __future__ import annotations
 
