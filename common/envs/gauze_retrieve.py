@@ -11,9 +11,9 @@ modified-DH table (`kinematics.psm_arm`).
 
 Units and frames
 - **Scaling**: the pybullet scene is SurRoL's x5 scene (`SCALING = 5`: one scene metre is 0.2 real
-  metres; masses and forces are SurRoL's numbers in scene units). At real size the 2 mm gauze and
-  1.4 mm jaws need sub-millimetre contact margins and many substeps; at x5 a few large substeps
-  grasp reliably. Everything the env reports (observation, `info`) is in **real** units.
+  metres; masses and forces are SurRoL's numbers in scene units), chosen because SurRoL's grasp is
+  known to work at this scale (real scale, with 2 mm gauze and 1.4 mm jaws, was not tried).
+  Everything the env reports (observation, `info`) is in **real** units (cm or m, as stated).
 - **Task frame**: origin on the tray surface at the centre of the workspace, axes = world axes
   (x horizontal, y across, z up). The tool moves in the **x-z plane** (y = 0).
 - **PSM**: its remote centre of motion (RCM) is at (0, 3, 12) cm in the task frame, with the RCM frame
@@ -30,9 +30,11 @@ it. Only the two jaw links, the gauze, the tray and the table collide; the arm l
 only. The jaws are position-controlled joints (torque limit 1, half SurRoL's 2; speed capped at
 2 rad/s, so a full close takes about 3 steps); the gauze's contacts are stiff springs (1e4 N/m
 scene), see the constants below for why. Resets move the bodies back; the simulation is never rebuilt.
+Speed (`python -m common.envs.gauze_retrieve`, random actions, one core): about 2,400 steps/s,
+resets about 0.25 ms.
 
 Action: Box(-1, 1, (3,)) float32 = (dx, dz, jaw). The tip target moves by 1 cm x (dx, dz) (real),
-then is clipped to the workspace x in [-5, 5] cm, z in [0.1, 6] cm above the tray. jaw < 0 closes the
+then is clipped to the workspace x in [-5, 5] cm, z in [0.05, 6] cm above the tray. jaw < 0 closes the
 jaw, jaw >= 0 opens it to 40°. Out-of-range values are clipped; NaN, inf or a wrong shape raise
 ValueError.
 
@@ -284,7 +286,6 @@ class GauzeRetrieveEnv(gym.Env):
         self._activated = False
         self._jaw_closed = True
         self._rest_z = GAUZE_HALF_EXTENTS[2]
-        self._last_obs = None
 
     # --- scene -----------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -524,7 +525,6 @@ class GauzeRetrieveEnv(gym.Env):
         obs = np.array([tx, ty, tz, TIP_EULER[0], TIP_EULER[1], TIP_EULER[2], j7[0] - j6[0],
                         gx, gy, gz, e[0], e[1], e[2], gx - tx, gy - ty, gz - tz], dtype=np.float32)
         np.clip(obs, OBS_LOW, OBS_HIGH, out=obs)
-        self._last_obs = obs
         return obs, pos[2] / SCALING - self._rest_z
 
     # --- extras ----------------------------------------------------------------------------------
