@@ -1,0 +1,1 @@
+"""The learner service: ingests transitions, trains, broadcasts weights (see core.py, main.py)."""
