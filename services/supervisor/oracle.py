@@ -1,0 +1,231 @@
+"""The safety oracle: a station inside the supervisor that takes over an actor about to fail.
+
+From each actor's latest `state` it decides when to take over (ActiveTrack: the cube near the image
+edge or out of view, `common.interventions.ActiveTrackTrigger`, the simulated human's trigger;
+GauzeRetrieve: the tool tip outside the safe workspace box, `WorkspaceTrigger`), asks for a lease of
+kind `oracle` through `Supervisor.takeover` like any station (so humans preempt it and the budget
+limits it), drives the actor with the task's scripted operator, one `cmd` per new state `seq` (it
+never runs ahead of the actor), and releases when the trigger says resolved, the episode ends, the
+actor holds or stops publishing. Transport-free: `poll` returns the cmd and control messages the
+shell publishes.
+
+Start of a lease: the grant's control and the first cmd race to the actor, which drops commands of
+an epoch it does not know yet. Until a state shows the actor in human mode under the oracle's epoch,
+the last command is re-sent (same action, new seq) every `kick` seconds, so the actor does not fall
+into hold waiting for a command that was dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.interventions import ActiveTrackTrigger, InterventionSchedule
+from common.operators import OperatorQuality, make_operator
+from services.supervisor.core import ORACLE, Supervisor
+
+#: GauzeRetrieve observation indices of the tool tip x and z (cm, task frame).
+GAUZE_TIP_X, GAUZE_TIP_Z = 0, 2
+
+
+def _task_key(task: str) -> str:
+    key = task.lower().replace("proctor/", "").replace("-v0", "").replace("-", "_")
+    return {"activetrack": "active_track", "gauzeretrieve": "gauze_retrieve"}.get(key, key)
+
+
+class WorkspaceTrigger:
+    """GauzeRetrieve: the tool tip has left the safe box, the env's workspace shrunk by `margin`.
+
+    The env clips the tip to x in WORKSPACE_X and z in WORKSPACE_Z; the safe box keeps `margin` cm
+    away from the x limits and the top. The bottom is the tray, where the grasp happens (the tip goes
+    down to ~0.05 cm), so it has no margin. Resolved once the tip is back inside the box shrunk by
+    `2 margin` (hysteresis), or after `max_segment` steps.
+    """
+
+    def __init__(self, margin: float = 0.5, max_segment: int = 30, workspace_x=None, workspace_z=None):
+        if workspace_x is None or workspace_z is None:
+            from common.envs.gauze_retrieve import WORKSPACE_X, WORKSPACE_Z
+
+            workspace_x = workspace_x or tuple(100.0 * v for v in WORKSPACE_X)
+            workspace_z = workspace_z or tuple(100.0 * v for v in WORKSPACE_Z)
+        self.x, self.z = tuple(workspace_x), tuple(workspace_z)  # cm
+        if not 0 <= 2 * margin < min(self.x[1] - self.x[0], self.z[1] - self.z[0]) / 2:
+            raise ValueError(f"margin {margin} cm is too large for workspace x {self.x}, z {self.z}")
+        self.margin, self.max_segment = float(margin), int(max_segment)
+
+    def safe_box(self, margin: float | None = None) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(x range, z range) in cm of the box `margin` (default: the trigger's) inside the workspace."""
+        m = self.margin if margin is None else margin
+        return (self.x[0] + m, self.x[1] - m), (self.z[0], self.z[1] - m)
+
+    def inside(self, obs, margin: float | None = None) -> bool:
+        (x0, x1), (z0, z1) = self.safe_box(margin)
+        x, z = float(obs[GAUZE_TIP_X]), float(obs[GAUZE_TIP_Z])
+        return x0 <= x <= x1 and z0 <= z <= z1
+
+    def needs_help(self, obs, episode_step: int) -> bool:
+        return not self.inside(obs)
+
+    def resolved(self, obs, segment_steps: int) -> bool:
+        return self.inside(obs, 2 * self.margin) or segment_steps >= self.max_segment
+
+
+def make_oracle_trigger(task: str):
+    """The oracle's trigger for a task: ActiveTrackTrigger, or WorkspaceTrigger for GauzeRetrieve."""
+    key = _task_key(task)
+    if key == "active_track":
+        return ActiveTrackTrigger()
+    if key == "gauze_retrieve":
+        return WorkspaceTrigger()
+    raise ValueError(f"no safety oracle for task {task!r}")
+
+
+@dataclass
+class _Track:
+    """The oracle's view of one actor."""
+
+    operator: object
+    active: bool = False
+    epoch: int = -1
+    acked: bool = False
+    """a state showed the actor in human mode under this lease's epoch"""
+    segment_steps: int = 0
+    episode: int | None = None
+    last_seq: int | None = None
+    cmd_seq: int = 0
+    last_action: np.ndarray | None = field(default=None, repr=False)
+    last_cmd_time: float = 0.0
+    last_state_time: float = 0.0
+    last_heartbeat: float = 0.0
+
+
+@dataclass
+class OracleOutput:
+    cmds: list = field(default_factory=list)
+    """cmd messages (dicts for `encode("cmd", ...)`), in order"""
+    controls: list = field(default_factory=list)
+    """control messages from the oracle's takeovers and releases, to publish before the cmds"""
+
+    def extend(self, other: "OracleOutput") -> None:
+        self.cmds += other.cmds
+        self.controls += other.controls
+
+
+class SafetyOracle:
+    """See the module docstring. `schedule` (default: the supervisor's) bounds the oracle's steps."""
+
+    station = ORACLE
+
+    def __init__(self, task: str, schedule: InterventionSchedule | None = None, *, trigger=None,
+                 quality: OperatorQuality | None = None, seed: int | None = None,
+                 stall: float = 1.0, kick: float = 0.02, wall=None):
+        import time
+
+        self.task = _task_key(task)
+        self.schedule = schedule
+        self.trigger = trigger if trigger is not None else make_oracle_trigger(task)
+        self.quality, self.seed = quality, seed
+        self.stall, self.kick = float(stall), float(kick)
+        self.wall = wall or time.time
+        self.tracks: dict[str, _Track] = {}
+        make_operator(self.task)  # fail now, not on the first state, for a task without an operator
+        self.takeovers = 0
+        self.refusals = 0
+        self.releases = 0
+        self.resent = 0
+
+    # ------------------------------------------------------------------ decisions
+
+    def allowed(self, sup: Supervisor) -> bool:
+        schedule = self.schedule or sup.schedule
+        return sup.used < min(schedule.budget, schedule.allowance(sup.total_env_steps))
+
+    def poll(self, states: dict[str, dict], sup: Supervisor, now: float) -> OracleOutput:
+        """One pass over every actor's latest state (call it often: ~200 Hz)."""
+        out = OracleOutput()
+        for actor, state in states.items():
+            out.extend(self.step(state, sup, now))
+        return out
+
+    def step(self, state: dict, sup: Supervisor, now: float) -> OracleOutput:
+        """Act on an actor's latest state: take over, command, resend, heartbeat or release."""
+        out = OracleOutput()
+        actor = state["actor"]
+        tr = self._track(actor)
+        new = state["seq"] != tr.last_seq
+        if new:
+            tr.last_seq, tr.last_state_time = state["seq"], now
+        lease = sup.lease(actor)
+        if tr.active and (lease is None or lease.station != ORACLE or lease.epoch != tr.epoch):
+            tr.active = False  # preempted by a human, expired, or ended by the budget
+        if not tr.active:
+            if new:
+                self._maybe_take_over(state, sup, now, tr, out)
+            return out
+
+        if now - tr.last_heartbeat >= sup.config.ttl / 4:
+            sup.heartbeat({"actor": actor, "station": ORACLE, "epoch": tr.epoch, "sent": self.wall()}, now)
+            tr.last_heartbeat = now
+        if not new:
+            if now - tr.last_state_time > self.stall:
+                self._release(actor, sup, now, tr, out)
+            elif not tr.acked and tr.last_action is not None and now - tr.last_cmd_time >= self.kick:
+                self.resent += 1
+                out.cmds.append(self._cmd(actor, tr, tr.last_action, now))
+            return out
+
+        mine = state["epoch"] == tr.epoch and state["station"] == ORACLE
+        if mine and state["mode"] == "human":
+            tr.acked = True
+            tr.segment_steps += 1
+        obs = np.asarray(state["obs"])
+        if (mine and state["mode"] == "hold") or state["episode"] != tr.episode \
+                or self.trigger.resolved(obs, tr.segment_steps):
+            self._release(actor, sup, now, tr, out)
+            return out
+        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
+        return out
+
+    def _maybe_take_over(self, state, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
+        actor = state["actor"]
+        if sup.lease(actor) is not None or state["mode"] != "agent" or not self.allowed(sup):
+            return
+        obs = np.asarray(state["obs"])
+        if not self.trigger.needs_help(obs, state["step"]):
+            return
+        reply, controls = sup.takeover(
+            {"actor": actor, "station": ORACLE, "kind": "oracle", "sent": self.wall()}, now)
+        out.controls += controls
+        if not reply["granted"]:
+            self.refusals += 1
+            return
+        self.takeovers += 1
+        tr.active, tr.acked, tr.epoch = True, False, reply["epoch"]
+        tr.segment_steps, tr.episode, tr.cmd_seq = 0, state["episode"], 0
+        tr.last_heartbeat = now
+        tr.operator.reset()
+        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
+
+    def _release(self, actor, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
+        reply, controls = sup.release({"actor": actor, "station": ORACLE, "epoch": tr.epoch, "sent": self.wall()}, now)
+        out.controls += controls
+        self.releases += int(reply["granted"])
+        tr.active, tr.last_action = False, None
+
+    def _cmd(self, actor: str, tr: _Track, action, now: float) -> dict:
+        tr.cmd_seq += 1
+        tr.last_action = np.asarray(action, dtype=np.float32)
+        tr.last_cmd_time = now
+        return {"actor": actor, "station": ORACLE, "epoch": tr.epoch, "seq": tr.cmd_seq, "sent": self.wall(),
+                "action": tr.last_action}
+
+    def _track(self, actor: str) -> _Track:
+        tr = self.tracks.get(actor)
+        if tr is None:
+            seed = None if self.seed is None else self.seed + len(self.tracks)
+            tr = self.tracks[actor] = _Track(make_operator(self.task, self.quality, seed))
+        return tr
+
+    def stats(self) -> dict:
+        return {"takeovers": self.takeovers, "refusals": self.refusals, "releases": self.releases,
+                "resent": self.resent, "active": sorted(a for a, t in self.tracks.items() if t.active)}
