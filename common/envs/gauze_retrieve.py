@@ -48,8 +48,8 @@ Observation: Box float32 (16,), positions in **cm** in the task frame, angles in
 
 Reward: 100 on the step at which the gauze centre is `LIFT_HEIGHT` (2.5 cm) above its resting height,
 and the episode terminates with `info["is_success"] = True`; else 0. Episodes are truncated after
-`episode_steps` (50, SurRoL's) steps; `reset(options={"episode_steps": n})` changes it for this and
-later episodes. `info`: `grasped` (the fixed constraint holds the gauze),
+`episode_steps` (50, SurRoL's) steps; `reset(options={"episode_steps": n})` changes it for that
+episode only, as in ActiveTrack. `info`: `grasped` (the fixed constraint holds the gauze),
 `is_success`, `gauze_height` (gauze centre above its resting height, real metres).
 
 Initial state: tool tip at x ~ U(-5, 5) cm, z ~ U(2, 5) cm, jaw closed (SurRoL's); gauze at
@@ -269,7 +269,7 @@ class GauzeRetrieveEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self.episode_steps = self._check_steps(episode_steps)
+        self.default_episode_steps = self.episode_steps = self._check_steps(episode_steps)
         self.substeps = int(substeps)
         self.time_step = float(time_step)
         if self.substeps < 1 or not self.time_step > 0:
@@ -413,8 +413,8 @@ class GauzeRetrieveEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and options.get("episode_steps") is not None:
-            self.episode_steps = self._check_steps(options["episode_steps"])
+        requested = (options or {}).get("episode_steps")
+        self.episode_steps = self.default_episode_steps if requested is None else self._check_steps(requested)
         p, rng = self._p, self.np_random
         self._release()
         gx = float(rng.uniform(-GAUZE_NOISE[0], GAUZE_NOISE[0]))

@@ -274,7 +274,7 @@ def test_episode_length_default_kwarg_and_reset_option():
                 break
         lengths.append(t + 1)
     e.close()
-    assert lengths == [gr.EPISODE_STEPS, 7, 7]  # the option persists until changed
+    assert lengths == [gr.EPISODE_STEPS, 7, gr.EPISODE_STEPS]  # the option is for one episode
     assert gr.EPISODE_STEPS == 50
     e = GauzeRetrieveEnv(episode_steps=3)
     e.reset(seed=0)
