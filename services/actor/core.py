@@ -1,0 +1,451 @@
+"""The actor's core: one simulated task, the control state machine, and the transition outbox.
+
+No transport here (docs/architecture.md, "Cores free of transport"): every method that depends on
+time takes `now` (seconds, `time.monotonic()` in production) and the Zenoh shell in `main.py` feeds
+it decoded messages. All methods are meant to be called from one thread.
+
+Control (docs/architecture.md, "Control of an actor")
+- The supervisor's `control` says who drives: `agent` (the policy), `human` (the station named in
+  `station`, a person or the oracle) or `hold`. A control is accepted only if its epoch is >= the
+  actor's; a control with the *same* epoch is a republish and changes nothing (except that a switch
+  to `hold` is always accepted, stopping being always safe); a different content at the same epoch
+  is rejected (`conflicting_control`). A control with a higher epoch is a **fresh grant**: the
+  actor forgets every command of the old epoch, starts its watchdog and waits for the station.
+- In human mode a `cmd` is accepted only from the control's station, with the control's epoch, a
+  seq above the last accepted one of that epoch and a finite action of the task's shape; rejections
+  are counted per reason (`wrong_actor`, `stale_epoch`, `future_epoch`, `not_human_mode`,
+  `wrong_station`, `old_seq`, `bad_action`).
+- **Command consumption: once.** One accepted command drives exactly one env step (the dVRK servo
+  pattern: one `servo_*` setpoint per tick). A command is never repeated: if the next one is late the
+  actor does not step, and it never replays old commands. If two commands arrive between two ticks
+  the newer wins (latest setpoint) and the older is counted as `cmds_superseded`.
+- **Hold (watchdog).** In human mode the watchdog is re-armed by the grant, by every accepted
+  command and by every human step. When more than `deadline` seconds pass since it was last armed
+  (so: no fresh command within the deadline, or a pending command older than the deadline) the
+  actor latches into hold: it stops stepping (the robot does not move), drops any pending command,
+  reports `mode: hold` and rejects further commands of that epoch (`not_human_mode`). Only a fresh
+  grant (a control with a higher epoch: human again, or agent) releases it.
+- In agent mode every tick is a step with the latest policy: uniform random actions until the first
+  weights if `random_until_weights`, else the seeded untrained network. Transitions carry
+  `human = True` exactly for steps driven by a station command (Eq. 8) and `policy_version` = the
+  version of the weights loaded at that step (-1 before any).
+
+Batching: transitions accumulate in an outbox; `drain(now)` returns full batches of `batch_size`
+and, once the oldest waiting transition is `max_batch_latency` old, the rest as a smaller batch.
+Batches are numbered per actor from 0 (`seq`).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.envs import TASKS, make, task_id
+from common.transport import RejectCounter
+
+#: `station` of a control/state when nobody holds the actor (docs/protocol.md)
+NO_STATION = "-"
+#: episode reset seeds: seed * EPISODE_SEED_STRIDE + episode (as `proctor train`)
+EPISODE_SEED_STRIDE = 1_000_003
+
+
+@dataclass
+class ActorConfig:
+    """One actor. Built from `proctor actor` flags (services/actor/main.py)."""
+
+    actor_id: str = "actor-0"
+    """this actor's id: its keys are P/actor/{actor_id}/..."""
+    task: str = "active_track"
+    """active_track or gauze_retrieve (or a gymnasium id)"""
+    seed: int = 0
+    """seeds episode resets (seed * 1000003 + episode), random actions and policy noise"""
+    batch_size: int = 64
+    """transitions per `transitions` message"""
+    max_batch_latency: float = 0.05
+    """seconds a transition may wait in the outbox before a partial batch is sent"""
+    deadline: float = 0.1
+    """human mode: seconds without a fresh command before the actor holds"""
+    publish_frames: bool = False
+    """render camera frames (env built with render_mode rgb_array)"""
+    frame_every: int = 10
+    """env steps between frames"""
+    frame_size: int = 128
+    """frame height/width in pixels (GauzeRetrieve renders 256 and is subsampled)"""
+    max_env_steps: int | None = None
+    """stop after this many env steps (None: run until stopped)"""
+    step_rate_hz: float | None = None
+    """env steps per second (None: as fast as possible); in human mode commands set the pace"""
+    random_until_weights: bool = True
+    """uniform random actions until the first weights arrive (else the untrained seeded network)"""
+    state_rate_hz: float = 100.0
+    """at most this many state messages per second in agent mode (human steps always publish)"""
+    episode_steps: int | None = None
+    """episode length override (None: the task's own)"""
+
+    def __post_init__(self):
+        if not self.actor_id or "/" in self.actor_id or "*" in self.actor_id or len(self.actor_id) > 128:
+            raise ValueError(f"actor_id must be a non-empty key chunk without / or *, got {self.actor_id!r}")
+        task_id(self.task)  # raises on an unknown task
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        for name in ("max_batch_latency", "deadline"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v}")
+        if self.frame_every < 1 or self.frame_size < 8:
+            raise ValueError("frame_every must be >= 1 and frame_size >= 8")
+        if self.max_env_steps is not None and self.max_env_steps < 0:
+            raise ValueError(f"max_env_steps must be >= 0 or None, got {self.max_env_steps}")
+        if self.step_rate_hz is not None and not (math.isfinite(self.step_rate_hz) and self.step_rate_hz > 0):
+            raise ValueError(f"step_rate_hz must be positive or None, got {self.step_rate_hz}")
+        if not (math.isfinite(self.state_rate_hz) and self.state_rate_hz > 0):
+            raise ValueError(f"state_rate_hz must be positive, got {self.state_rate_hz}")
+        if self.episode_steps is not None and self.episode_steps < 1:
+            raise ValueError(f"episode_steps must be >= 1 or None, got {self.episode_steps}")
+
+
+def short_task(task: str) -> str:
+    """`active_track` for `active_track` or `proctor/ActiveTrack-v0`."""
+    gid = task_id(task)
+    return next(name for name, i in TASKS.items() if i == gid)
+
+
+class ActorCore:
+    """Env, policy, control state and outbox of one actor (see the module docstring)."""
+
+    def __init__(self, cfg: ActorConfig, wall_clock=time.time):
+        self.cfg = cfg
+        self.task = short_task(cfg.task)
+        self._wall = wall_clock
+        kwargs = {}
+        if cfg.publish_frames:
+            kwargs["render_mode"] = "rgb_array"
+            if self.task == "active_track":
+                kwargs["render_size"] = cfg.frame_size
+        self.env = make(cfg.task, **kwargs).unwrapped
+        self.obs_dim = int(self.env.observation_space.shape[0])
+        self.act_dim = int(self.env.action_space.shape[0])
+        self.rejects = RejectCounter(f"actor.{cfg.actor_id}")
+        self.stats: Counter = Counter()  # events that are not errors (accepted, superseded, holds, ...)
+        self.rng = np.random.default_rng(cfg.seed)
+
+        self.policy = None
+        self.policy_version = -1
+        if not cfg.random_until_weights:
+            from common.learner import LearnerConfig, Policy
+
+            self.policy = Policy(self.obs_dim, self.act_dim, LearnerConfig.hidden, seed=cfg.seed)
+
+        # control state
+        self.control_mode = "agent"
+        self.epoch = 0
+        self.station = NO_STATION
+        self.held = False  # watchdog latched in human mode
+        self.grant_time: float | None = None
+        self.armed_at: float | None = None  # watchdog reference: grant, last accepted cmd, last human step
+        self.last_seq: int | None = None  # last accepted cmd seq of this epoch
+        self.last_cmd_time: float | None = None
+        self.pending_action: np.ndarray | None = None  # latest accepted, not yet executed command
+        self.pending_seq: int | None = None
+
+        # episode / counters
+        self.env_steps = 0
+        self.human_steps = 0
+        self.episode = 0
+        self.step = 0
+        self.episode_return = 0.0
+        self.last_episode: dict = {}
+        self.obs: np.ndarray | None = None
+        self.last_info: dict = {}
+        self.last_action: np.ndarray | None = None
+        self.last_human = False
+
+        # outbox
+        self._rows: list[tuple] = []
+        self._row_times: list[float] = []
+        self.batch_seq = 0
+        self.state_seq = 0
+        self.frame_seq = 0
+        self._last_frame_step: int | None = None
+        self._begin_episode()
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def mode(self) -> str:
+        """Effective mode: the control's, except `hold` once the human-mode watchdog has fired."""
+        if self.control_mode == "human" and self.held:
+            return "hold"
+        return self.control_mode
+
+    @property
+    def finished(self) -> bool:
+        return self.cfg.max_env_steps is not None and self.env_steps >= self.cfg.max_env_steps
+
+    @property
+    def pending_transitions(self) -> int:
+        return len(self._rows)
+
+    # ------------------------------------------------------------------ control
+
+    def on_control(self, msg: dict, now: float) -> bool:
+        """Apply a decoded `control`; True if accepted (a republish of the current one included)."""
+        if msg["actor"] != self.cfg.actor_id:
+            self.rejects.reject("wrong_actor", f"control for {msg['actor']!r}")
+            return False
+        epoch, mode, station = int(msg["epoch"]), msg["mode"], msg["station"]
+        if epoch < self.epoch:
+            self.rejects.reject("stale_control", f"control epoch {epoch} < {self.epoch}")
+            return False
+        if epoch == self.epoch:
+            if mode == self.control_mode and station == self.station:
+                return True  # periodic republish: no effect, in particular no way out of hold
+            if mode == "hold":  # stopping is always allowed
+                self.control_mode = "hold"
+                self.pending_action = None
+                self.stats["controls"] += 1
+                return True
+            self.rejects.reject("conflicting_control",
+                                f"epoch {epoch}: {mode}/{station} vs {self.control_mode}/{self.station}")
+            return False
+        # a fresh grant: forget the old epoch's commands, arm the watchdog
+        self.epoch, self.control_mode, self.station = epoch, mode, station
+        self.held = False
+        self.last_seq = None
+        self.last_cmd_time = None
+        self.pending_action = None
+        self.pending_seq = None
+        self.grant_time = self.armed_at = now
+        self.stats["controls"] += 1
+        return True
+
+    def on_cmd(self, msg: dict, now: float) -> bool:
+        """Accept or reject a decoded `cmd` (see the module docstring); True if accepted."""
+        if msg["actor"] != self.cfg.actor_id:
+            self.rejects.reject("wrong_actor", f"cmd for {msg['actor']!r}")
+            return False
+        self._check_deadline(now)
+        epoch, seq = int(msg["epoch"]), int(msg["seq"])
+        if epoch < self.epoch:
+            self.rejects.reject("stale_epoch", f"cmd epoch {epoch} < {self.epoch}")
+            return False
+        if epoch > self.epoch:
+            self.rejects.reject("future_epoch", f"cmd epoch {epoch} > {self.epoch} (control not seen yet)")
+            return False
+        if self.mode != "human":
+            self.rejects.reject("not_human_mode", f"cmd in mode {self.mode}")
+            return False
+        if msg["station"] != self.station:
+            self.rejects.reject("wrong_station", f"cmd from {msg['station']!r}, control names {self.station!r}")
+            return False
+        if self.last_seq is not None and seq <= self.last_seq:
+            self.rejects.reject("old_seq", f"cmd seq {seq} <= {self.last_seq}")
+            return False
+        action = self._check_action(msg["action"])
+        if action is None:
+            return False
+        if self.pending_action is not None:
+            self.stats["cmds_superseded"] += 1
+        self.pending_action, self.pending_seq = action, seq
+        self.last_seq = seq
+        self.last_cmd_time = self.armed_at = now
+        self.stats["cmds_accepted"] += 1
+        return True
+
+    def _check_action(self, action) -> np.ndarray | None:
+        try:
+            a = np.asarray(action)
+            ok = a.dtype.kind in "fiu" and a.shape == (self.act_dim,)
+            a = a.astype(np.float64) if ok else a
+            ok = ok and bool(np.all(np.isfinite(a)))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            self.rejects.reject("bad_action", f"action {repr(action)[:80]} (need {self.act_dim} finite numbers)")
+            return None
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def _check_deadline(self, now: float) -> None:
+        if self.control_mode == "human" and not self.held and now - self.armed_at > self.cfg.deadline:
+            self.held = True
+            self.pending_action = None
+            self.stats["holds"] += 1
+
+    def watchdog_remaining(self, now: float) -> float | None:
+        """Seconds until the watchdog fires (human mode, not held), else None."""
+        if self.control_mode != "human" or self.held:
+            return None
+        return self.armed_at + self.cfg.deadline - now
+
+    # ------------------------------------------------------------------ weights
+
+    def on_weights(self, msg: dict) -> bool:
+        """Load decoded `weights` if newer than the current version; True if loaded."""
+        version = int(msg["version"])
+        if version <= self.policy_version:
+            self.stats["weights_ignored"] += 1
+            return False
+        if msg["obs_dim"] != self.obs_dim or msg["act_dim"] != self.act_dim:
+            self.rejects.reject("weights_dims", f"weights v{version} are {msg['obs_dim']}->{msg['act_dim']},"
+                                f" task is {self.obs_dim}->{self.act_dim}")
+            return False
+        from common.learner import Policy
+
+        hidden = tuple(int(h) for h in msg["hidden"])
+        try:
+            policy = self.policy
+            if policy is None or tuple(policy.actor.hidden) != hidden:
+                policy = Policy(self.obs_dim, self.act_dim, hidden, seed=self.cfg.seed)
+            policy.load_weights(msg["tensors"])  # checks names and shapes before loading
+        except (ValueError, RuntimeError, KeyError, TypeError) as exc:
+            self.rejects.reject("bad_weights", f"weights v{version}: {exc}")
+            return False
+        self.policy, self.policy_version = policy, version
+        self.stats["weights_loaded"] += 1
+        return True
+
+    # ------------------------------------------------------------------ stepping
+
+    def tick(self, now: float) -> bool:
+        """One env step unless on hold, waiting for a command, or finished; True if it stepped."""
+        if self.finished:
+            return False
+        self._check_deadline(now)
+        mode = self.mode
+        if mode == "hold":
+            return False
+        if mode == "human":
+            if self.pending_action is None:
+                return False  # waiting for the station's next command
+            action, human = self.pending_action, True
+            self.pending_action = None
+            self.armed_at = now
+        else:
+            action, human = self._agent_action(), False
+        self._step(action, human, now)
+        return True
+
+    def _agent_action(self) -> np.ndarray:
+        if self.policy is None:
+            return self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
+        return np.asarray(self.policy.act(self.obs), dtype=np.float32)
+
+    def _begin_episode(self) -> None:
+        options = {"episode_steps": self.cfg.episode_steps} if self.cfg.episode_steps else None
+        self.obs, info = self.env.reset(seed=self.cfg.seed * EPISODE_SEED_STRIDE + self.episode, options=options)
+        self.obs = np.asarray(self.obs, dtype=np.float32)
+        self.last_info = dict(info)
+        self.step = 0
+        self.episode_return = 0.0
+
+    def _step(self, action: np.ndarray, human: bool, now: float) -> None:
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        next_obs = np.asarray(next_obs, dtype=np.float32)
+        self._rows.append((self.obs, action, float(reward), next_obs, bool(terminated), bool(truncated),
+                           human, self.policy_version))
+        self._row_times.append(now)
+        self.env_steps += 1
+        self.human_steps += human
+        self.step += 1
+        self.episode_return += float(reward)
+        self.last_info = dict(info)
+        self.last_action, self.last_human = action, human
+        if terminated or truncated:
+            self.last_episode = {
+                "episode": self.episode, "return": self.episode_return, "steps": self.step,
+                "camera_lost": bool(info.get("camera_lost", False)), "is_success": bool(info.get("is_success", False)),
+            }
+            self.stats["episodes"] += 1
+            self.episode += 1
+            self._begin_episode()
+        else:
+            self.obs = next_obs
+
+    # ------------------------------------------------------------------ outgoing messages
+
+    def drain(self, now: float, force: bool = False) -> list[dict]:
+        """`transitions` messages ready to send: full batches, plus the rest once it is old enough."""
+        out = []
+        while len(self._rows) >= self.cfg.batch_size:
+            out.append(self._batch(self.cfg.batch_size))
+        if self._rows and (force or now - self._row_times[0] >= self.cfg.max_batch_latency):
+            out.append(self._batch(len(self._rows)))
+        return out
+
+    def batch_wait(self, now: float) -> float | None:
+        """Seconds until the outbox's partial batch is due, None if empty."""
+        if not self._rows:
+            return None
+        return self._row_times[0] + self.cfg.max_batch_latency - now
+
+    def _batch(self, n: int) -> dict:
+        rows, self._rows = self._rows[:n], self._rows[n:]
+        self._row_times = self._row_times[n:]
+        obs, action, reward, next_obs, term, trunc, human, version = zip(*rows)
+        msg = {
+            "actor": self.cfg.actor_id, "seq": self.batch_seq, "sent": self._wall(),
+            "obs": np.stack(obs).astype(np.float32), "action": np.stack(action).astype(np.float32),
+            "reward": np.asarray(reward, np.float32), "next_obs": np.stack(next_obs).astype(np.float32),
+            "terminated": np.asarray(term, bool), "truncated": np.asarray(trunc, bool),
+            "human": np.asarray(human, bool), "policy_version": np.asarray(version, np.int64),
+        }
+        self.batch_seq += 1
+        return msg
+
+    def state_message(self, now: float) -> dict:
+        """The `state` message for now (applies the watchdog first, so a hold shows at once)."""
+        self._check_deadline(now)
+        info = self.task_info()
+        info.update({
+            "rejects": self.rejects.snapshot(),
+            "stats": dict(self.stats),
+            "human_steps": self.human_steps,
+            "deadline": self.cfg.deadline,
+            "episode_return": self.episode_return,
+            "last_episode": dict(self.last_episode),
+            "last_cmd_seq": -1 if self.last_seq is None else self.last_seq,
+        })
+        msg = {
+            "actor": self.cfg.actor_id, "seq": self.state_seq, "sent": self._wall(), "task": self.task,
+            "obs": self.obs, "mode": self.mode, "epoch": self.epoch, "station": self.station,
+            "episode": self.episode, "step": self.step, "env_steps": self.env_steps,
+            "policy_version": self.policy_version, "info": info,
+        }
+        self.state_seq += 1
+        return msg
+
+    def task_info(self) -> dict:
+        """Task details for stations and the oracle (docs/protocol.md, `state`)."""
+        i = self.last_info
+        if self.task == "active_track":
+            x, y = i.get("image_position", (float(self.obs[7]), float(self.obs[8])))
+            return {"image_position": [float(x), float(y)], "in_view": bool(i.get("in_view", self.obs[6] > 0.5)),
+                    "camera_lost": bool(i.get("camera_lost", False))}
+        # gauze_retrieve: tool tip position in cm in the task frame (= obs[0:3])
+        return {"tool_position": [float(v) for v in self.obs[0:3]], "grasped": bool(i.get("grasped", False)),
+                "is_success": bool(i.get("is_success", False)), "gauze_height": float(i.get("gauze_height", 0.0))}
+
+    def frame_due(self) -> bool:
+        if not self.cfg.publish_frames:
+            return False
+        return self._last_frame_step is None or self.env_steps - self._last_frame_step >= self.cfg.frame_every
+
+    def frame_message(self, now: float) -> dict | None:
+        """A `frame` message of the camera image (None unless `publish_frames`)."""
+        if not self.cfg.publish_frames:
+            return None
+        image = np.asarray(self.env.render(), dtype=np.uint8)
+        size = self.cfg.frame_size
+        if image.shape[0] > size and image.shape[0] % size == 0 and image.shape[1] % size == 0:
+            image = image[:: image.shape[0] // size, :: image.shape[1] // size]
+        msg = {"actor": self.cfg.actor_id, "seq": self.frame_seq, "sent": self._wall(),
+               "image": np.ascontiguousarray(image[:, :, :3])}
+        self.frame_seq += 1
+        self._last_frame_step = self.env_steps
+        return msg
+
+    def close(self) -> None:
+        self.env.close()
