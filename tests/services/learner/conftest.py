@@ -21,7 +21,7 @@ def router():
 
 @pytest.fixture
 def client(router):
-    """A factory of client sessions of the test router, all closed at the end."""
+    """A factory of client sessions of the test router (endpoint: `client.router`), closed at the end."""
     sessions = []
 
     def open_client():
@@ -29,6 +29,7 @@ def client(router):
         sessions.append(s)
         return s
 
+    open_client.router = router
     yield open_client
     for s in sessions:
         s.close()

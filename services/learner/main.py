@@ -1,0 +1,229 @@
+"""`proctor learner`: the Zenoh shell around `LearnerService` (services/learner/core.py).
+
+Threads: zenoh's callback thread runs `on_sample`, which only decodes (or counts a rejection) and
+appends to an unbounded deque, so actors publishing with BLOCK are never held up by training; the
+queryable callback only replies with the newest encoded weights. Everything else runs in one loop
+in the calling thread, which owns the learner: drain the deque into the core, take the updates the
+UTD ratio asks for in chunks of at most `--update-chunk` (so fresh data is ingested between
+chunks), broadcast weights at every multiple of `--weights-every` updates and once when training
+starts, publish stats every `--stats-every` s, checkpoint every `--checkpoint-every` s. When the
+ingested env steps reach `--steps` and no update is owed: final weights broadcast, checkpoint,
+exit 0. SIGINT/SIGTERM: checkpoint, exit 0. On start it resumes from `<run-dir>/learner.pt`.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+from services.learner.core import CHECKPOINT_NAME, LearnerService, LearnerServiceConfig
+
+log = logging.getLogger("proctor.learner")
+METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
+TASKS = ("active_track", "gauze_retrieve")
+
+
+def _env(name: str, default=None, cast=str):
+    value = os.environ.get(name)
+    return default if value in (None, "") else cast(value)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", choices=TASKS, default=_env("PROCTOR_TASK", "active_track"))
+    parser.add_argument("--method", choices=METHODS, default=_env("PROCTOR_METHOD", "gail_sac"))
+    parser.add_argument("--seed", type=int, default=_env("PROCTOR_SEED", 0, int))
+    parser.add_argument("--steps", type=int, default=_env("PROCTOR_STEPS", None, int),
+                        help="total env steps after which the learner finishes (default 10,000 / 40,000)")
+    parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per ingested transition")
+    parser.add_argument("--weights-every", type=int, default=50, help="broadcast weights every N updates")
+    parser.add_argument("--checkpoint-every", type=float, default=60.0, help="seconds between checkpoints")
+    parser.add_argument("--stats-every", type=float, default=1.0, help="seconds between learner_stats messages")
+    parser.add_argument("--learning-starts", type=int, help="transitions before training (default 500 / 1,000)")
+    parser.add_argument("--max-update-debt", type=int,
+                        help="forgive owed updates beyond this many (default: never; every owed update is done)")
+    parser.add_argument("--batch-size", type=int)
+    parser.add_argument("--hidden", help="hidden widths, e.g. 256,256")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="any other LearnerConfig field (VALUE parsed as JSON), repeatable")
+    parser.add_argument("--update-chunk", type=int, default=16, help="updates between two drains of the inbox")
+    parser.add_argument("--run-dir", default=_env("PROCTOR_LEARNER_RUN_DIR"),
+                        help="learner.pt and learner_config.json (default runs/up-{task}-{method}-s{seed}/learner)")
+    parser.add_argument("--id", default="0", help="liveliness id (P/alive/learner/{id})")
+    parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
+    parser.add_argument("--prefix", help="key prefix (default $PROCTOR_PREFIX or proctor)")
+    parser.add_argument("--linger", type=float, default=0.5,
+                        help="seconds to keep serving after the final broadcast before closing")
+
+
+def config_from_args(args) -> LearnerServiceConfig:
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key] = value
+    if args.batch_size:
+        overrides["batch_size"] = args.batch_size
+    if args.hidden:
+        overrides["hidden"] = tuple(int(h) for h in str(args.hidden).split(",") if h)
+    return LearnerServiceConfig(
+        task=args.task, method=args.method, seed=args.seed, steps=args.steps, utd=args.utd,
+        weights_every=args.weights_every, checkpoint_every=args.checkpoint_every, stats_every=args.stats_every,
+        learning_starts=args.learning_starts, max_update_debt=args.max_update_debt, run_dir=args.run_dir,
+        id=args.id, learner=overrides,
+    ).resolved()
+
+
+def _install_signals(stop: threading.Event) -> dict:
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def run(args, stop: threading.Event | None = None) -> int:
+    """Run the learner until its steps are done (0), a signal (0) or a bad checkpoint (2)."""
+    import zenoh
+
+    from common.protocol import Keys, ProtocolError, decode, encode
+    from common.transport import TransportConfig, open_session
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = config_from_args(args)
+        service = LearnerService(cfg)
+    except ValueError as exc:
+        print(f"[learner] {exc}", file=sys.stderr)
+        return 2
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / CHECKPOINT_NAME
+    if ckpt.exists():
+        try:
+            service.restore(ckpt)
+        except (ValueError, KeyError, RuntimeError) as exc:
+            print(f"[learner] cannot resume from {ckpt}: {exc}; use another --run-dir or delete it", file=sys.stderr)
+            return 2
+        print(f"[learner] resumed from {ckpt}: env_steps {service.env_steps}, version {service.learner.policy_version}",
+              flush=True)
+    tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
+    resolved = {"learner": dataclasses.asdict(cfg), "transport": {"router": tc.router, "prefix": tc.prefix}}
+    print("[learner] config " + json.dumps(resolved), flush=True)
+    (run_dir / "learner_config.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    K = Keys(tc.prefix)
+
+    stop = stop or threading.Event()
+    previous = _install_signals(stop)
+    inbox: deque = deque()
+    wake = threading.Event()
+    latest_weights: list[bytes | None] = [None]
+
+    def on_sample(sample) -> None:  # zenoh's thread: decode or count, append, nothing else
+        try:
+            msg = decode("transitions", sample.payload)
+        except ProtocolError as exc:
+            service.reject("protocol", str(exc))
+            return
+        try:
+            key_actor = K.actor_of(str(sample.key_expr))
+        except ProtocolError:
+            key_actor = None
+        if key_actor != msg["actor"]:
+            service.reject("actor_mismatch", f"key {sample.key_expr} carries actor {msg['actor']!r}")
+            return
+        inbox.append(msg)
+        wake.set()
+
+    def on_query(query) -> None:  # late joiners: the newest weights, or no reply before training starts
+        with query:
+            payload = latest_weights[0]
+            if payload is not None:
+                query.reply(K.weights, payload)
+
+    def broadcast() -> None:
+        payload = encode("weights", service.weights_message())
+        latest_weights[0] = payload
+        weights_pub.put(payload)
+        log.info("weights v%d (env_steps %d, %d bytes)", service.learner.policy_version, service.env_steps, len(payload))
+
+    def save() -> None:
+        service.checkpoint(ckpt)
+
+    try:
+        session = open_session(tc)
+    except Exception as exc:  # zenoh.ZError: router unreachable
+        print(f"[learner] cannot reach the Zenoh router at {tc.router}: {exc}", file=sys.stderr)
+        return 1
+    with session:
+        weights_pub = session.declare_publisher(K.weights, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                reliability=zenoh.Reliability.RELIABLE)
+        stats_pub = session.declare_publisher(K.learner_stats, congestion_control=zenoh.CongestionControl.DROP)
+        queryable = session.declare_queryable(K.weights, on_query)
+        sub = session.declare_subscriber(K.transitions("*"), on_sample)
+        token = session.liveliness().declare_token(K.alive("learner", cfg.id))  # last: alive means listening
+        if service.learner.ready:  # resumed: serve and announce the trained weights at once
+            broadcast()
+        next_stats = time.monotonic() + cfg.stats_every
+        next_ckpt = time.monotonic() + cfg.checkpoint_every
+        finished = False
+        try:
+            while not stop.is_set():
+                wake.clear()
+                ingested = 0
+                for _ in range(len(inbox)):
+                    ingested += service.on_transitions(inbox.popleft())
+                owed = service.updates_due()
+                if owed:
+                    room = cfg.weights_every - service.learner.updates % cfg.weights_every
+                    service.step(min(owed, args.update_chunk, room), time.monotonic())
+                    if service.learner.updates % cfg.weights_every == 0:
+                        broadcast()
+                if service.learner.ready and service.last_weights_version < 0:
+                    broadcast()  # training has started: actors switch from random actions to the policy
+                now = time.monotonic()
+                if now >= next_stats:
+                    stats_pub.put(encode("learner_stats", service.stats_message(now)))
+                    next_stats = now + cfg.stats_every
+                if now >= next_ckpt:
+                    save()
+                    next_ckpt = time.monotonic() + cfg.checkpoint_every
+                if service.finished:
+                    finished = True
+                    break
+                if not owed and not inbox:
+                    wake.wait(0.05)
+            if finished:
+                broadcast()
+                print(f"[learner] done: {service.env_steps} env steps, {service.learner.updates} updates", flush=True)
+            save()
+            stats_pub.put(encode("learner_stats", service.stats_message(time.monotonic())))
+            if finished and args.linger > 0:
+                stop.wait(args.linger)  # let the final weights reach subscribers; the queryable still answers
+        finally:
+            sub.undeclare()
+            queryable.undeclare()
+            token.undeclare()
+            for s, h in previous.items():
+                signal.signal(s, h)
+    print("[learner] stats " + json.dumps(service.stats()), flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="proctor learner", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
