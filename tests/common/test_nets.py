@@ -1,0 +1,86 @@
+"""Networks: shapes, the squashed-Gaussian log-prob, log-std clamping, twin critics, Polyak."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from common.nets import (LOG_STD_MAX, LOG_STD_MIN, Actor, Discriminator, TwinCritic, polyak_update,
+                         squashed_gaussian)
+
+
+def test_squashed_gaussian_matches_hand_computation():
+    mean = torch.tensor([[0.3, -1.2], [2.0, 0.0]])
+    log_std = torch.tensor([[-0.5, 0.1], [0.0, -2.0]])
+    eps = torch.tensor([[0.7, -0.4], [-1.5, 2.5]])
+    action, log_prob = squashed_gaussian(mean, log_std, eps)
+    for b in range(2):
+        lp = 0.0
+        for i in range(2):
+            std = math.exp(log_std[b, i])
+            u = mean[b, i].item() + std * eps[b, i].item()
+            assert action[b, i].item() == pytest.approx(math.tanh(u), abs=1e-6)
+            gauss = -0.5 * eps[b, i].item() ** 2 - log_std[b, i].item() - 0.5 * math.log(2 * math.pi)
+            lp += gauss - math.log(1 - math.tanh(u) ** 2)
+        assert log_prob[b].item() == pytest.approx(lp, abs=1e-4)
+
+
+def test_squashed_gaussian_matches_torch_distributions():
+    g = torch.Generator().manual_seed(0)
+    mean, log_std = torch.randn(64, 3, generator=g), torch.randn(64, 3, generator=g).clamp(-3, 1)
+    eps = torch.randn(64, 3, generator=g)
+    action, log_prob = squashed_gaussian(mean, log_std, eps)
+    m64, s64 = mean.double(), log_std.double().exp()
+    u = m64 + s64 * eps.double()  # float64 reference: the naive tanh correction is exact enough here
+    ref = torch.distributions.Normal(m64, s64).log_prob(u).sum(-1) - torch.log1p(-torch.tanh(u) ** 2).sum(-1)
+    torch.testing.assert_close(log_prob.double(), ref, atol=1e-4, rtol=1e-5)
+    assert action.abs().max() < 1
+
+
+def test_actor_shapes_deterministic_and_log_std_clamp():
+    torch.manual_seed(0)
+    actor = Actor(5, 2, (16, 16))
+    obs = torch.randn(7, 5)
+    mean, log_std = actor(obs)
+    assert mean.shape == log_std.shape == (7, 2)
+    torch.testing.assert_close(actor.deterministic(obs), torch.tanh(mean))
+    a, lp, m = actor.sample(obs, torch.zeros(7, 2))
+    torch.testing.assert_close(a, torch.tanh(mean))
+    assert lp.shape == (7,)
+    with torch.no_grad():
+        actor.net[-1].bias[2:] = 100.0  # the log-std half of the output layer
+        assert torch.all(actor(obs)[1] == LOG_STD_MAX)
+        actor.net[-1].bias[2:] = -100.0
+        assert torch.all(actor(obs)[1] == LOG_STD_MIN)
+
+
+def test_twin_critic_is_two_independent_mlps():
+    torch.manual_seed(0)
+    critic = TwinCritic(4, 2, (8, 8))
+    obs, act = torch.randn(5, 4), torch.rand(5, 2) * 2 - 1
+    q = critic(obs, act)
+    assert q.shape == (2, 5)
+    x = torch.cat([obs, act], -1)
+    for k in range(2):
+        h = x
+        for i, layer in enumerate(critic.layers):
+            h = h @ layer.weight[k] + layer.bias[k, 0]
+            if i < len(critic.layers) - 1:
+                h = torch.relu(h)
+        torch.testing.assert_close(q[k], h.squeeze(-1))
+    # The twins are initialised differently.
+    assert not torch.equal(critic.layers[0].weight[0], critic.layers[0].weight[1])
+
+
+def test_discriminator_logit_shape():
+    d = Discriminator(3, 2, (8,))
+    logit = d(torch.randn(6, 3), torch.randn(6, 2))
+    assert logit.shape == (6,)
+
+
+def test_polyak_update_hand_computation():
+    target = [torch.tensor([1.0, 2.0]), torch.tensor([[0.0]])]
+    source = [torch.tensor([3.0, -2.0]), torch.tensor([[10.0]])]
+    polyak_update(target, source, 0.25)
+    np.testing.assert_allclose(target[0].numpy(), [1.5, 1.0])
+    np.testing.assert_allclose(target[1].numpy(), [[2.5]])
