@@ -24,6 +24,8 @@ from common.interventions import ActiveTrackTrigger, InterventionSchedule
 from common.operators import OperatorQuality, make_operator
 from services.supervisor.core import ORACLE, Supervisor
 
+#: Observation size per task (states of another shape are ignored and counted).
+OBS_DIMS = {"active_track": 10, "gauze_retrieve": 16}
 #: GauzeRetrieve observation indices of the tool tip x and z (cm, task frame).
 GAUZE_TIP_X, GAUZE_TIP_Z = 0, 2
 
@@ -133,6 +135,8 @@ class SafetyOracle:
         self.refusals = 0
         self.releases = 0
         self.resent = 0
+        self.ignored = 0
+        """states ignored: an observation of the wrong shape for the task"""
 
     # ------------------------------------------------------------------ decisions
 
@@ -151,6 +155,9 @@ class SafetyOracle:
         """Act on an actor's latest state: take over, command, resend, heartbeat or release."""
         out = OracleOutput()
         actor = state["actor"]
+        if np.shape(state["obs"]) != (OBS_DIMS[self.task],):
+            self.ignored += 1
+            return out
         tr = self._track(actor)
         new = state["seq"] != tr.last_seq
         if new:
@@ -228,4 +235,4 @@ class SafetyOracle:
 
     def stats(self) -> dict:
         return {"takeovers": self.takeovers, "refusals": self.refusals, "releases": self.releases,
-                "resent": self.resent, "active": sorted(a for a, t in self.tracks.items() if t.active)}
+                "resent": self.resent, "ignored": self.ignored, "active": sorted(a for a, t in self.tracks.items() if t.active)}

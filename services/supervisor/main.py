@@ -1,0 +1,296 @@
+"""`proctor supervisor`: the Zenoh shell around the lease table (`core.Supervisor`) and the oracle.
+
+Wiring (keys in `common.protocol.Keys`):
+- queryables `P/supervisor/takeover` and `P/supervisor/release` (payloads `takeover` / `release`,
+  replies `lease_reply`); a payload that does not decode gets `reply_err` and is counted;
+- subscribers `P/supervisor/heartbeat` and `P/actor/*/state`;
+- publishers `P/actor/{id}/control` (reliable, BLOCK) on every change and every 0.5 s for every
+  known actor, `P/supervisor/leases` every 0.5 s, `P/supervisor/interventions` per event, and the
+  oracle's `P/actor/{id}/cmd`;
+- liveliness token `P/alive/supervisor/{id}`.
+
+Threads: Zenoh callbacks only decode and queue (a takeover/release query is kept and answered by the
+main loop); the main loop (~200 Hz, woken early by any input) owns the core, so the core needs no
+lock and every publication happens on one thread, in order: the control of a change goes out before
+the reply that tells the station about it, and before the oracle's first command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import asdict
+from pathlib import Path
+
+from common.protocol import Keys, ProtocolError, decode, encode
+from common.transport import RejectCounter, TransportConfig, open_session
+from services.supervisor.core import RESERVED_STATIONS, Supervisor, SupervisorConfig
+
+log = logging.getLogger("proctor.supervisor")
+
+#: Budget and run length per task when not given (the paper's protocol, as common.train uses).
+TASK_DEFAULTS = {"active_track": (500, 10_000), "gauze_retrieve": (1_000, 40_000)}
+#: Queued states kept at most (a stalled loop drops the oldest; budget counting uses env_steps deltas).
+MAX_QUEUED_STATES = 10_000
+
+
+def _csv(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    items = tuple(s.strip() for s in text.split(",") if s.strip())
+    return items or None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
+    parser.add_argument("--prefix", help="key-expression prefix (default $PROCTOR_PREFIX or proctor)")
+    parser.add_argument("--id", default="main", help="supervisor id for the liveliness token")
+    parser.add_argument("--ttl", type=float, default=1.0, help="lease duration in seconds (stations heartbeat every ttl/4)")
+    parser.add_argument("--task", choices=tuple(TASK_DEFAULTS), default="active_track",
+                        help="the oracle's task (trigger and scripted operator)")
+    parser.add_argument("--budget", type=int, help="oracle intervention steps (default 500 / 1,000 by task)")
+    parser.add_argument("--total-steps", type=int, help="env steps of the run, all actors (default 10,000 / 40,000)")
+    parser.add_argument("--window", type=float, default=0.5, help="fraction of the run in which the budget is spent")
+    parser.add_argument("--oracle", action=argparse.BooleanOptionalAction, default=True,
+                        help="run the safety oracle (station 'oracle')")
+    parser.add_argument("--stations", help="comma-separated allow-list of station ids (default: any)")
+    parser.add_argument("--actors", help="comma-separated expected actor ids (default: any, learnt from states)")
+    parser.add_argument("--run-dir", help="directory for config.json and interventions.jsonl")
+    parser.add_argument("--rate", type=float, default=200.0, help="main loop rate (Hz)")
+    return parser
+
+
+def config_from_args(args) -> tuple[SupervisorConfig, TransportConfig]:
+    budget, total = TASK_DEFAULTS[args.task]
+    cfg = SupervisorConfig(
+        ttl=args.ttl, actors=_csv(args.actors),
+        budget=budget if args.budget is None else args.budget,
+        total_steps=total if args.total_steps is None else args.total_steps,
+        window=args.window, stations=_csv(args.stations), run_dir=args.run_dir)
+    tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
+    return cfg, tc
+
+
+class SupervisorService:
+    """The shell: one session, the core, the oracle, the main loop. `run(stop)` blocks until `stop`."""
+
+    def __init__(self, cfg: SupervisorConfig, tc: TransportConfig, task: str = "active_track",
+                 oracle: bool = True, ident: str = "main", rate: float = 200.0):
+        self.cfg, self.tc, self.task, self.ident = cfg, tc, task, ident
+        self.period = 1.0 / max(rate, 1.0)
+        self.keys = Keys(tc.prefix)
+        self.sup = Supervisor(cfg)
+        self.rejects: RejectCounter = self.sup.rejects  # one counter: protocol and semantic rejections
+        self.oracle = None
+        if oracle:
+            from services.supervisor.oracle import SafetyOracle
+
+            self.oracle = SafetyOracle(task, self.sup.schedule)
+        self._wake = threading.Event()
+        self._queries: deque = deque()  # (kind, query, request)
+        self._heartbeats: deque = deque(maxlen=MAX_QUEUED_STATES)
+        self._states: deque = deque(maxlen=MAX_QUEUED_STATES)
+        self.latest: dict[str, dict] = {}
+        self.published = {"control": 0, "leases": 0, "intervention": 0, "cmd": 0}
+        self.ready = threading.Event()
+        """set once every Zenoh entity is declared (tests wait for it)"""
+
+    # ------------------------------------------------------------------ callbacks (decode and queue only)
+
+    def _on_query(self, kind: str, query) -> None:
+        try:
+            req = decode(kind, query.payload)  # None (no payload) is a ProtocolError too
+        except ProtocolError as exc:
+            self.rejects.reject(f"bad_{kind}", str(exc))
+            with query:
+                query.reply_err(f"{kind}: {exc}".encode())
+            return
+        self._queries.append((kind, query, req))
+        self._wake.set()
+
+    def _on_heartbeat(self, sample) -> None:
+        try:
+            self._heartbeats.append(decode("heartbeat", sample.payload))
+        except ProtocolError as exc:
+            self.rejects.reject("bad_heartbeat", str(exc))
+            return
+        self._wake.set()
+
+    def _on_state(self, sample) -> None:
+        try:
+            msg = decode("state", sample.payload)
+            if Keys.actor_of(str(sample.key_expr)) != msg["actor"]:
+                raise ProtocolError(f"state of {msg['actor']!r} on {sample.key_expr}")
+        except ProtocolError as exc:
+            self.rejects.reject("bad_state", str(exc))
+            return
+        self._states.append(msg)
+        self._wake.set()
+
+    # ------------------------------------------------------------------ main loop
+
+    def run(self, stop: threading.Event) -> dict:
+        import zenoh
+
+        K = self.keys
+        block = dict(congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+        self._zenoh = zenoh
+        self._block = block
+        with open_session(self.tc) as session:
+            self._session = session
+            self._controls: dict = {}
+            self._cmds: dict = {}
+            entities = [
+                session.declare_queryable(K.takeover, lambda q: self._on_query("takeover", q)),
+                session.declare_queryable(K.release, lambda q: self._on_query("release", q)),
+                session.declare_subscriber(K.heartbeat, self._on_heartbeat),
+                session.declare_subscriber(K.state("*"), self._on_state),
+            ]
+            self._leases_pub = session.declare_publisher(K.leases)
+            self._events_pub = session.declare_publisher(K.interventions, **block)
+            token = session.liveliness().declare_token(K.alive("supervisor", self.ident))
+            self.ready.set()
+            log.info("supervisor %s up on %s (prefix %s, oracle %s)", self.ident, self.tc.router, self.tc.prefix,
+                     "on" if self.oracle else "off")
+            next_republish = 0.0
+            try:
+                while not stop.is_set():
+                    self._wake.wait(self.period)
+                    self._wake.clear()
+                    now = time.monotonic()
+                    try:
+                        self._tick(now)
+                        if now >= next_republish:
+                            next_republish = now + self.cfg.republish
+                            self._publish_controls(self.sup.control_messages(now))
+                            self._leases_pub.put(encode("leases", self.sup.leases_message(now)))
+                            self.published["leases"] += 1
+                    except Exception as exc:  # never fatal: count, log, keep supervising
+                        self.rejects.reject("internal_error", repr(exc))
+                        log.exception("supervisor loop error")
+            finally:
+                self._answer_pending_on_exit()
+                token.undeclare()
+                for e in entities:
+                    e.undeclare()
+                for pub in (*self._controls.values(), *self._cmds.values(), self._leases_pub, self._events_pub):
+                    pub.undeclare()
+        self.sup.close()
+        return self.stats()
+
+    def _tick(self, now: float) -> None:
+        sup = self.sup
+        controls = []
+        while self._states:
+            msg = self._states.popleft()
+            controls += sup.on_state(msg, now)
+            if msg["actor"] in sup.actors:  # not a refused (unexpected) actor
+                self.latest[msg["actor"]] = msg
+        while self._heartbeats:
+            sup.heartbeat(self._heartbeats.popleft(), now)
+        while self._queries:
+            kind, query, req = self._queries.popleft()
+            with query:
+                try:
+                    reply = self._serve(kind, req, now, controls)
+                    self._publish_controls(controls)  # the actor hears of the change before the station
+                    controls = []
+                    query.reply(query.key_expr, encode("lease_reply", reply))
+                except Exception:
+                    query.reply_err(f"{kind}: internal error".encode())
+                    raise  # counted and logged by the loop
+        controls += sup.expire(now)
+        cmds = []
+        if self.oracle is not None:
+            out = self.oracle.poll(self._oracle_states(), sup, now)
+            controls += out.controls
+            cmds = out.cmds
+        self._publish_controls(controls)
+        for m in cmds:
+            self._cmd_pub(m["actor"]).put(encode("cmd", m))
+            self.published["cmd"] += 1
+        for ev in sup.pop_events():
+            self._events_pub.put(encode("intervention", ev))
+            self.published["intervention"] += 1
+
+    def _serve(self, kind: str, req: dict, now: float, controls: list) -> dict:
+        sup = self.sup
+        if req["station"] in RESERVED_STATIONS:  # only the in-process oracle may be "oracle"
+            self.rejects.reject("reserved_station", f"{kind} from the network as {req['station']!r}")
+            return {"granted": False, "actor": req["actor"], "station": req["station"],
+                    "epoch": sup.epoch(req["actor"]), "ttl": 0.0,
+                    "reason": f"station id {req['station']!r} is reserved"}
+        reply, c = sup.takeover(req, now) if kind == "takeover" else sup.release(req, now)
+        controls += c
+        return reply
+
+    def _oracle_states(self) -> dict:
+        from services.supervisor.oracle import _task_key
+
+        return {a: s for a, s in self.latest.items() if _task_key(s["task"]) == self.oracle.task}
+
+    def _publish_controls(self, controls) -> None:
+        for c in controls:
+            pub = self._controls.get(c["actor"])
+            if pub is None:
+                pub = self._controls[c["actor"]] = self._session.declare_publisher(
+                    self.keys.control(c["actor"]), priority=self._zenoh.Priority.INTERACTIVE_HIGH, **self._block)
+            pub.put(encode("control", c))
+            self.published["control"] += 1
+
+    def _cmd_pub(self, actor: str):
+        pub = self._cmds.get(actor)
+        if pub is None:
+            pub = self._cmds[actor] = self._session.declare_publisher(
+                self.keys.cmd(actor), priority=self._zenoh.Priority.INTERACTIVE_HIGH, **self._block)
+        return pub
+
+    def _answer_pending_on_exit(self) -> None:
+        while self._queries:
+            _, query, _ = self._queries.popleft()
+            with query:
+                query.reply_err(b"supervisor shutting down")
+
+    def stats(self) -> dict:
+        out = self.sup.stats()
+        out["published"] = dict(self.published)
+        if self.oracle is not None:
+            out["oracle"] = self.oracle.stats()
+        return out
+
+
+def run(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg, tc = config_from_args(args)
+    resolved = {"role": "supervisor", "id": args.id, "task": args.task, "oracle": bool(args.oracle),
+                "router": tc.router, "prefix": tc.prefix, **asdict(cfg)}
+    print(json.dumps(resolved), flush=True)
+    if cfg.run_dir:
+        Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+        (Path(cfg.run_dir) / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    stop = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        service = SupervisorService(cfg, tc, task=args.task, oracle=args.oracle, ident=args.id, rate=args.rate)
+        stats = service.run(stop)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print(json.dumps({"role": "supervisor", "id": args.id, "exit": stats}), flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = add_arguments(argparse.ArgumentParser(prog="proctor supervisor", description=__doc__.splitlines()[0]))
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
