@@ -25,11 +25,13 @@ def eval_seeds(episodes: int, base: int = EVAL_SEED_BASE) -> list[int]:
 
 
 def evaluate_policy(env, act: Callable[[np.ndarray], np.ndarray], seeds: Sequence[int],
-                    episode_steps: int | None = None) -> dict:
+                    episode_steps: int | None = None, abort: Callable[[], bool] | None = None) -> dict | None:
     """Run `act` (obs -> action, deterministic) for one episode per seed on `env` (unwrapped).
 
     episode_steps: passed to `reset(options={"episode_steps": ...})` when given (ActiveTrack's
     evaluation episodes are shorter than its training episodes); None keeps the task's own length.
+    abort: checked before each episode; when it returns True the evaluation stops and returns None
+    (a service shutting down does not finish a long evaluation).
     Returns return_mean, return_std (population std over episodes), episodes, camera_losses and
     success_rate.
     """
@@ -38,6 +40,8 @@ def evaluate_policy(env, act: Callable[[np.ndarray], np.ndarray], seeds: Sequenc
     returns, lost, success = [], 0, 0
     options = {"episode_steps": episode_steps} if episode_steps else None
     for seed in seeds:
+        if abort is not None and abort():
+            return None
         obs, _ = env.reset(seed=int(seed), options=options)
         total = 0.0
         while True:

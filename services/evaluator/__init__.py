@@ -1,0 +1,1 @@
+"""The evaluator service (core.py, main.py) and `proctor watch` (watch.py)."""

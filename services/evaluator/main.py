@@ -1,0 +1,144 @@
+"""`proctor evaluator`: the Zenoh shell around `EvaluatorCore` (services/evaluator/core.py).
+
+Subscribes to `P/learner/weights` and `P/supervisor/leases` with ring channels of one (the newest
+wins; nothing ever waits on us), asks the learner's queryable for the current weights at start,
+evaluates each new version it gets, and publishes a `metrics` message on `P/evaluator/metrics`
+(reliable, BLOCK) per evaluation. Exits 0 on SIGINT/SIGTERM (an evaluation in progress is
+abandoned between episodes), or with `--until-env-steps N` once it has evaluated a version trained
+on at least N env steps.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from services.evaluator.core import EvaluatorConfig, EvaluatorCore
+
+log = logging.getLogger("proctor.evaluator")
+TASKS = ("active_track", "gauze_retrieve")
+
+
+def _env(name: str, default=None, cast=str):
+    value = os.environ.get(name)
+    return default if value in (None, "") else cast(value)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", choices=TASKS, default=_env("PROCTOR_TASK", "active_track"))
+    parser.add_argument("--episodes", type=int, help="evaluation episodes per version (default 5 / 100)")
+    parser.add_argument("--episode-steps", type=int,
+                        help="evaluation episode length (default 200 for active_track; 0 = the task's own)")
+    parser.add_argument("--seed-base", type=int, default=EvaluatorConfig.seed_base,
+                        help="episode i is reset with seed SEED_BASE + i (the same as proctor train)")
+    parser.add_argument("--min-interval", type=float, default=0.0, help="seconds between evaluation starts")
+    parser.add_argument("--until-env-steps", type=int,
+                        help="exit once a version trained on at least this many env steps is evaluated")
+    parser.add_argument("--run-dir", default=_env("PROCTOR_EVALUATOR_RUN_DIR"),
+                        help="metrics.jsonl and learning_curve.png (default runs/up-{task}/evaluator)")
+    parser.add_argument("--id", default="0", help="liveliness id (P/alive/evaluator/{id})")
+    parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
+    parser.add_argument("--prefix", help="key prefix (default $PROCTOR_PREFIX or proctor)")
+    parser.add_argument("--query-timeout", type=float, default=3.0,
+                        help="seconds to wait for the learner's current weights at start")
+
+
+def config_from_args(args) -> EvaluatorConfig:
+    return EvaluatorConfig(task=args.task, episodes=args.episodes, episode_steps=args.episode_steps,
+                           seed_base=args.seed_base, min_interval=args.min_interval,
+                           until_env_steps=args.until_env_steps, run_dir=args.run_dir, id=args.id).resolved()
+
+
+def run(args, stop: threading.Event | None = None) -> int:
+    """Run the evaluator until a signal or --until-env-steps (0); 2 on a bad configuration."""
+    import zenoh
+
+    from common.protocol import Keys, ProtocolError, decode, encode
+    from common.transport import TransportConfig, open_session
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = config_from_args(args)
+        core = EvaluatorCore(cfg)
+    except ValueError as exc:
+        print(f"[evaluator] {exc}", file=sys.stderr)
+        return 2
+    tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
+    resolved = {"evaluator": dataclasses.asdict(cfg), "transport": {"router": tc.router, "prefix": tc.prefix}}
+    print("[evaluator] config " + json.dumps(resolved), flush=True)
+    (Path(cfg.run_dir) / "evaluator_config.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    K = Keys(tc.prefix)
+
+    stop = stop or threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def take(kind: str, payload):
+        try:
+            return decode(kind, payload)
+        except ProtocolError as exc:
+            core.reject("protocol", str(exc))
+            return None
+
+    try:
+        session = open_session(tc)
+    except Exception as exc:  # zenoh.ZError: router unreachable
+        print(f"[evaluator] cannot reach the Zenoh router at {tc.router}: {exc}", file=sys.stderr)
+        return 1
+    code = 0
+    with session:
+        weights_sub = session.declare_subscriber(K.weights, zenoh.handlers.RingChannel(1))
+        leases_sub = session.declare_subscriber(K.leases, zenoh.handlers.RingChannel(1))
+        metrics_pub = session.declare_publisher(K.metrics, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                reliability=zenoh.Reliability.RELIABLE)
+        token = session.liveliness().declare_token(K.alive("evaluator", cfg.id))
+        try:
+            for reply in session.get(K.weights, timeout=args.query_timeout):  # late joiner: the current weights
+                if reply.ok is not None and (msg := take("weights", reply.ok.payload)) is not None:
+                    core.on_weights(msg)
+            while not stop.is_set():
+                while (sample := weights_sub.try_recv()) is not None:
+                    if (msg := take("weights", sample.payload)) is not None:
+                        core.on_weights(msg)
+                while (sample := leases_sub.try_recv()) is not None:
+                    if (msg := take("leases", sample.payload)) is not None:
+                        core.on_leases(msg)
+                row = core.evaluate_latest(time.monotonic(), abort=stop.is_set)
+                if row is None:
+                    stop.wait(0.05)
+                    continue
+                metrics_pub.put(encode("metrics", core.metrics_message(row)))
+                print(f"[evaluator] v{row['policy_version']} env_steps {row['env_steps']} return "
+                      f"{row['return_mean']:.2f} ± {row['return_std']:.2f} lost {row['camera_losses']} "
+                      f"success {row['success_rate']:.2f} interventions {row['interventions']} ({row['eval_s']:.1f} s)",
+                      flush=True)
+                if core.reached():
+                    print(f"[evaluator] evaluated a version with env_steps >= {cfg.until_env_steps}; exiting",
+                          flush=True)
+                    break
+        finally:
+            token.undeclare()
+            weights_sub.undeclare()
+            leases_sub.undeclare()
+            for s, h in previous.items():
+                signal.signal(s, h)
+    print("[evaluator] stats " + json.dumps(core.stats()), flush=True)
+    return code
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="proctor evaluator", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
