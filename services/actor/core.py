@@ -8,9 +8,10 @@ Control (docs/architecture.md, "Control of an actor")
 - The supervisor's `control` says who drives: `agent` (the policy), `human` (the station named in
   `station`, a person or the oracle) or `hold`. A control is accepted only if its epoch is >= the
   actor's; a control with the *same* epoch is a republish and changes nothing (except that a switch
-  to `hold` is always accepted, stopping being always safe); a different content at the same epoch
-  is rejected (`conflicting_control`). A control with a higher epoch is a **fresh grant**: the
-  actor forgets every command of the old epoch, starts its watchdog and waits for the station.
+  to `hold` is always accepted, stopping being always safe); a different mode, or in human mode a
+  different station, at the same epoch is rejected (`conflicting_control`). A control with a
+  higher epoch is a **fresh grant**: the actor forgets every command of the old epoch, starts its
+  watchdog and waits for the station.
 - In human mode a `cmd` is accepted only from the control's station, with the control's epoch, a
   seq above the last accepted one of that epoch and a finite action of the task's shape; rejections
   are counted per reason (`wrong_actor`, `stale_epoch`, `future_epoch`, `not_human_mode`,
@@ -201,8 +202,11 @@ class ActorCore:
             self.rejects.reject("stale_control", f"control epoch {epoch} < {self.epoch}")
             return False
         if epoch == self.epoch:
-            if mode == self.control_mode and station == self.station:
-                return True  # periodic republish: no effect, in particular no way out of hold
+            if mode == self.control_mode and (station == self.station or mode != "human"):
+                # periodic republish: no effect, in particular no way out of hold (outside human
+                # mode the station name is only a label: "-" or the supervisor's "none")
+                self.station = station
+                return True
             if mode == "hold":  # stopping is always allowed
                 self.control_mode = "hold"
                 self.pending_action = None
@@ -299,7 +303,9 @@ class ActorCore:
             policy = self.policy
             if policy is None or tuple(policy.actor.hidden) != hidden:
                 policy = Policy(self.obs_dim, self.act_dim, hidden, seed=self.cfg.seed)
-            policy.load_weights(msg["tensors"])  # checks names and shapes before loading
+            # decoded arrays are read-only views of the payload; torch wants writable ones
+            tensors = {str(k): np.array(v, dtype=np.float32) for k, v in msg["tensors"].items()}
+            policy.load_weights(tensors)  # checks names and shapes before loading
         except (ValueError, RuntimeError, KeyError, TypeError) as exc:
             self.rejects.reject("bad_weights", f"weights v{version}: {exc}")
             return False

@@ -301,3 +301,10 @@ def test_gauze_state_info_and_frames():
     info = decode("state", encode("state", core.state_message(0.0)))["info"]
     assert set(info) >= {"tool_position", "grasped", "is_success"} and len(info["tool_position"]) == 3
     core.close()
+
+
+def test_agent_republish_with_any_station_label():
+    core = make_core()
+    # the supervisor's agent-mode control at epoch 0 may name "none" rather than "-"
+    assert core.on_control(control(mode="agent", epoch=0, station="none"), 0.0)
+    assert core.rejects.total == 0 and core.mode == "agent" and core.tick(0.01)

@@ -1,0 +1,293 @@
+"""`proctor actor`: the Zenoh shell around `ActorCore` (docs/architecture.md).
+
+One session, one thread of logic. Zenoh callbacks on `P/actor/{id}/control` and `P/actor/{id}/cmd`
+only copy the payload into a thread-safe inbox (they never touch the core or call zenoh); the main
+loop drains the inbox into the core in arrival order, polls the weights ring channel, ticks, and
+publishes:
+
+- `P/actor/{id}/transitions`: reliable, congestion control BLOCK (every batch `drain` returns);
+- `P/actor/{id}/state`: after every human step (the station answers each one with a command), on
+  every change of mode/epoch, at most `state_rate_hz` while the agent steps, and every
+  `STATE_IDLE_PERIOD` while waiting or holding; latest-value data, so congestion control DROP (a
+  lost state costs at most one command, and then the actor holds: the safe failure);
+- `P/actor/{id}/frame` with `--frames`;
+- liveliness token `P/alive/actor/{id}`.
+
+Weights: a ring channel of 1 on `P/learner/weights` plus a background thread that queries the
+learner's queryable until some weights are loaded (retrying with back-off); meanwhile the actor
+acts (random actions by default), and it keeps acting when the learner goes away or restarts.
+Malformed payloads are counted (`malformed_control`, `malformed_cmd`, `malformed_weights`; a cmd
+whose action is NaN/inf counts as `bad_action`) and the actor goes on.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+
+from common.protocol import Keys, ProtocolError, decode, encode
+from common.transport import TransportConfig, open_session
+from services.actor.core import ActorConfig, ActorCore
+
+log = logging.getLogger("proctor.actor")
+
+#: seconds between state messages while the actor does not step (waiting for a command, hold)
+STATE_IDLE_PERIOD = 0.1
+#: longest sleep of the main loop (it also polls the weights channel)
+MAX_WAIT = 0.05
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    env = os.environ
+    parser.add_argument("--actor-id", default=env.get("PROCTOR_ACTOR_ID", "actor-0"),
+                        help="actor id, keys P/actor/{id}/... (env PROCTOR_ACTOR_ID; default actor-0)")
+    parser.add_argument("--task", default=env.get("PROCTOR_TASK", "active_track"),
+                        help="active_track or gauze_retrieve (env PROCTOR_TASK)")
+    parser.add_argument("--seed", type=int, default=int(env.get("PROCTOR_SEED", "0")),
+                        help="episode/random-action seed (env PROCTOR_SEED)")
+    parser.add_argument("--router", default=None, help="Zenoh router endpoint (env PROCTOR_ROUTER; tcp/127.0.0.1:7447)")
+    parser.add_argument("--prefix", default=None, help="key prefix (env PROCTOR_PREFIX; proctor)")
+    parser.add_argument("--deadline", type=float, default=0.1,
+                        help="human mode: seconds without a fresh command before holding (0.1)")
+    parser.add_argument("--batch-size", type=int, default=64, help="transitions per message (64)")
+    parser.add_argument("--max-batch-latency", type=float, default=0.05,
+                        help="seconds before a partial batch is sent (0.05)")
+    parser.add_argument("--max-env-steps", type=int, default=None, help="exit 0 after this many env steps")
+    parser.add_argument("--step-rate", type=float, default=None, help="env steps per second (default: as fast as possible)")
+    parser.add_argument("--episode-steps", type=int, default=None, help="episode length override")
+    parser.add_argument("--frames", action="store_true", help="publish camera frames on P/actor/{id}/frame")
+    parser.add_argument("--frame-every", type=int, default=10, help="env steps between frames (10)")
+    parser.add_argument("--state-rate", type=float, default=100.0, help="max state messages/s in agent mode (100)")
+    parser.add_argument("--policy-before-weights", action="store_true",
+                        help="act with the untrained network until weights arrive (default: random actions)")
+
+
+def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
+    cfg = ActorConfig(
+        actor_id=args.actor_id, task=args.task, seed=args.seed, batch_size=args.batch_size,
+        max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames,
+        frame_every=args.frame_every, max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
+        random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
+        episode_steps=args.episode_steps,
+    )
+    return cfg, TransportConfig.from_env(router=args.router, prefix=args.prefix)
+
+
+def run(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg, tc = config_from_args(args)
+    except ValueError as exc:
+        print(f"[actor] bad configuration: {exc}", file=sys.stderr)
+        return 2
+    print("[actor] config " + json.dumps({"actor": dataclasses.asdict(cfg),
+                                          "transport": {"router": tc.router, "prefix": tc.prefix}}), flush=True)
+    service = ActorService(cfg, tc)
+    restore = _install_signal_handlers(service.stop)
+    try:
+        return service.run()
+    finally:
+        restore()
+
+
+def _install_signal_handlers(stop) -> callable:
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in previous:
+        signal.signal(s, lambda signum, frame: stop())
+
+    def restore():
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+class ActorService:
+    """The Zenoh shell of one actor; `run()` blocks until stopped or `max_env_steps`, returns 0."""
+
+    def __init__(self, cfg: ActorConfig, tc: TransportConfig):
+        self.cfg, self.tc = cfg, tc
+        self.keys = Keys(tc.prefix)
+        self.core: ActorCore | None = None
+        self.summary: dict = {}
+        self._stop = threading.Event()
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._have_weights = threading.Event()
+        self.ready = threading.Event()
+        """set once the session and every declaration are up (tests wait on it)"""
+
+    def stop(self) -> None:
+        """Ask the loop to finish (thread- and signal-safe)."""
+        self._stop.set()
+        self._inbox.put(("wake", b""))
+
+    # ------------------------------------------------------------------ run
+
+    def run(self) -> int:
+        import zenoh
+
+        cfg, k = self.cfg, self.keys
+        self.core = core = ActorCore(cfg)
+        try:
+            import torch
+
+            torch.set_num_threads(1)  # several actors share the host's cores
+        except ImportError:  # pragma: no cover - torch is a dependency
+            pass
+        try:
+            session = open_session(self.tc)
+        except Exception as exc:  # zenoh.ZError: router unreachable
+            print(f"[actor] cannot reach the Zenoh router at {self.tc.router}: {exc}", file=sys.stderr)
+            core.close()
+            return 1
+        me = cfg.actor_id
+        with session:
+            session.declare_subscriber(k.control(me), lambda s: self._inbox.put(("control", s.payload.to_bytes())))
+            session.declare_subscriber(k.cmd(me), lambda s: self._inbox.put(("cmd", s.payload.to_bytes())))
+            weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
+            pubs = {
+                "transitions": session.declare_publisher(
+                    k.transitions(me), congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.DATA),
+                "state": session.declare_publisher(
+                    k.state(me), congestion_control=zenoh.CongestionControl.DROP,
+                    priority=zenoh.Priority.INTERACTIVE_HIGH, express=True),
+            }
+            if cfg.publish_frames:
+                pubs["frame"] = session.declare_publisher(
+                    k.frame(me), congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW)
+            token = session.liveliness().declare_token(k.alive("actor", me))
+            fetcher = threading.Thread(target=self._fetch_weights, args=(session,), name=f"{me}-weights", daemon=True)
+            fetcher.start()
+            self.ready.set()
+            try:
+                self._loop(core, weights_sub, pubs)
+            finally:
+                self._stop.set()
+                now = time.monotonic()
+                try:  # flush: the learner gets every transition of a clean stop
+                    for msg in core.drain(now, force=True):
+                        pubs["transitions"].put(encode("transitions", msg))
+                    pubs["state"].put(encode("state", core.state_message(now)))
+                    token.undeclare()
+                except Exception as exc:  # the session may be broken; still close it
+                    log.warning("actor %s: final publish failed: %s", me, exc)
+                fetcher.join(timeout=3.0)
+        self.summary = {
+            "actor": me, "env_steps": core.env_steps, "human_steps": core.human_steps, "episodes": core.episode,
+            "batches": core.batch_seq, "policy_version": core.policy_version,
+            "rejects": core.rejects.snapshot(), "stats": dict(core.stats),
+        }
+        print("[actor] done " + json.dumps(self.summary), flush=True)
+        core.close()
+        return 0
+
+    def _loop(self, core: ActorCore, weights_sub, pubs) -> None:
+        period = 1.0 / self.cfg.step_rate_hz if self.cfg.step_rate_hz else 0.0
+        state_period = 1.0 / self.cfg.state_rate_hz
+        next_step = time.monotonic()
+        last_state, last_key = -math.inf, None
+        while not self._stop.is_set():
+            self._drain_inbox(core)
+            self._poll_weights(core, weights_sub)
+            if core.finished:
+                break
+            now = time.monotonic()
+            stepped = False
+            if now >= next_step:
+                stepped = core.tick(now)
+                if stepped and period:
+                    next_step = max(next_step + period, now - period)  # catch up, but never burst
+            for msg in core.drain(now):
+                pubs["transitions"].put(encode("transitions", msg))
+            key = (core.mode, core.epoch, core.station)
+            human_step = stepped and core.last_human
+            if (key != last_key or human_step or (stepped and now - last_state >= state_period)
+                    or now - last_state >= STATE_IDLE_PERIOD):
+                pubs["state"].put(encode("state", core.state_message(now)))
+                last_state, last_key = now, (core.mode, core.epoch, core.station)
+            if stepped and "frame" in pubs and core.frame_due():
+                pubs["frame"].put(encode("frame", core.frame_message(now)))
+            if not stepped:
+                waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
+                if core.mode == "agent" and period:
+                    waits.append(next_step - now)
+                for w in (core.watchdog_remaining(now), core.batch_wait(now)):
+                    if w is not None:
+                        waits.append(w)
+                self._wait(core, max(0.0, min(waits)))
+
+    # ------------------------------------------------------------------ inputs
+
+    def _wait(self, core: ActorCore, timeout: float) -> None:
+        """Sleep up to `timeout`, waking for the first control/cmd (handled at once)."""
+        try:
+            item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return
+        self._handle(core, *item)
+
+    def _drain_inbox(self, core: ActorCore) -> None:
+        while True:
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(core, *item)
+
+    def _handle(self, core: ActorCore, kind: str, payload: bytes) -> None:
+        now = time.monotonic()
+        if kind == "control":
+            try:
+                core.on_control(decode("control", payload), now)
+            except ProtocolError as exc:
+                core.rejects.reject("malformed_control", str(exc))
+        elif kind == "cmd":
+            try:
+                msg = decode("cmd", payload)
+            except ProtocolError as exc:
+                reason = "bad_action" if str(exc).startswith("cmd.action") else "malformed_cmd"
+                core.rejects.reject(reason, str(exc))
+                return
+            core.on_cmd(msg, now)
+        elif kind == "weights":  # a reply of the start-up query
+            self._load_weights(core, payload)
+
+    def _poll_weights(self, core: ActorCore, weights_sub) -> None:
+        sample = weights_sub.try_recv()
+        if sample is not None:
+            self._load_weights(core, sample.payload.to_bytes())
+
+    def _load_weights(self, core: ActorCore, payload: bytes) -> None:
+        try:
+            msg = decode("weights", payload)
+        except ProtocolError as exc:
+            core.rejects.reject("malformed_weights", str(exc))
+            return
+        if core.on_weights(msg):
+            self._have_weights.set()
+            log.info("actor %s loaded weights v%d", self.cfg.actor_id, core.policy_version)
+
+    def _fetch_weights(self, session) -> None:
+        """Query the learner's latest weights until some are loaded (the learner may be absent)."""
+        delay = 0.5
+        while not self._stop.is_set() and not self._have_weights.is_set():
+            try:
+                for reply in session.get(self.keys.weights, timeout=2.0):
+                    if reply.ok is not None:
+                        self._inbox.put(("weights", reply.ok.payload.to_bytes()))
+            except Exception as exc:  # session closing, router gone: try again later
+                log.debug("weights query failed: %s", exc)
+            if self._stop.wait(delay):
+                return
+            delay = min(2 * delay, 5.0)
