@@ -6,7 +6,7 @@ GauzeRetrieve: the tool tip outside the safe workspace box, `WorkspaceTrigger`),
 kind `oracle` through `Supervisor.takeover` like any station (so humans preempt it and the budget
 limits it), drives the actor with the task's scripted operator, one `cmd` per new state `seq` (it
 never runs ahead of the actor), and releases when the trigger says resolved, the episode ends, the
-actor holds or stops publishing. Transport-free: `poll` returns the cmd and control messages the
+actor holds, stops publishing or never acknowledges the lease (`ack_timeout`). Transport-free: `poll` returns the cmd and control messages the
 shell publishes.
 
 Start of a lease: the grant's control and the first cmd race to the actor, which drops commands of
@@ -99,6 +99,7 @@ class _Track:
     last_cmd_time: float = 0.0
     last_state_time: float = 0.0
     last_heartbeat: float = 0.0
+    granted_at: float = 0.0
 
 
 @dataclass
@@ -120,14 +121,14 @@ class SafetyOracle:
 
     def __init__(self, task: str, schedule: InterventionSchedule | None = None, *, trigger=None,
                  quality: OperatorQuality | None = None, seed: int | None = None,
-                 stall: float = 1.0, kick: float = 0.02, wall=None):
+                 stall: float = 1.0, kick: float = 0.02, ack_timeout: float = 1.0, wall=None):
         import time
 
         self.task = _task_key(task)
         self.schedule = schedule
         self.trigger = trigger if trigger is not None else make_oracle_trigger(task)
         self.quality, self.seed = quality, seed
-        self.stall, self.kick = float(stall), float(kick)
+        self.stall, self.kick, self.ack_timeout = float(stall), float(kick), float(ack_timeout)
         self.wall = wall or time.time
         self.tracks: dict[str, _Track] = {}
         make_operator(self.task)  # fail now, not on the first state, for a task without an operator
@@ -173,6 +174,9 @@ class SafetyOracle:
         if now - tr.last_heartbeat >= sup.config.ttl / 4:
             sup.heartbeat({"actor": actor, "station": ORACLE, "epoch": tr.epoch, "sent": self.wall()}, now)
             tr.last_heartbeat = now
+        if not tr.acked and now - tr.granted_at > self.ack_timeout:
+            self._release(actor, sup, now, tr, out)  # the actor never took our commands
+            return out
         if not new:
             if now - tr.last_state_time > self.stall:
                 self._release(actor, sup, now, tr, out)
@@ -209,7 +213,7 @@ class SafetyOracle:
         self.takeovers += 1
         tr.active, tr.acked, tr.epoch = True, False, reply["epoch"]
         tr.segment_steps, tr.episode, tr.cmd_seq = 0, state["episode"], 0
-        tr.last_heartbeat = now
+        tr.last_heartbeat = tr.granted_at = now
         tr.operator.reset()
         out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
 

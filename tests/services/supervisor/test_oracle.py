@@ -158,6 +158,14 @@ def test_oracle_resends_until_the_actor_acknowledges_then_releases_on_stall():
     assert sup.lease("a0").expires == pytest.approx(1.3)
     out = oracle.poll({"a0": st}, sup, 0.6)
     assert [c["mode"] for c in out.controls] == ["agent"] and sup.lease("a0") is None
+    # an actor that keeps stepping in agent mode but never takes the oracle's commands: released
+    later = dict(st, seq=6, env_steps=51)
+    sup.on_state(later, 2.0)
+    out = oracle.poll({"a0": later}, sup, 2.0)
+    assert [c["mode"] for c in out.controls] == ["human"]
+    for i in range(1, 12):
+        out = oracle.poll({"a0": dict(later, seq=6 + i, env_steps=51 + i)}, sup, 2.0 + 0.1 * i)
+    assert sup.lease("a0") is None and oracle.releases == 2
 
 
 def test_gauze_workspace_trigger_from_env_limits():
