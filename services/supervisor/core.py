@@ -8,6 +8,10 @@ Heartbeats renew only the current holder's current epoch. The intervention budge
 (`InterventionSchedule` over the total env steps of all actors) limits only the oracle: human
 stations are never refused for budget reasons, but their steps are counted like the oracle's.
 
+Intervention events (docs/protocol.md): `start` (grant), `released` (by the holder), `preempted`
+(a human took over from the oracle), `expired` (TTL), `end` (the oracle's lease ended because the
+budget is spent); `steps` = intervention steps counted under the lease.
+
 Every method takes `now` (monotonic seconds) so tests drive it deterministically; `sent` stamps
 come from `wall()` (wall clock by default, comparable across processes). Not thread-safe: the
 shell serialises calls with one lock.
@@ -26,8 +30,8 @@ from common.transport import RejectCounter
 
 #: Station id of the safety oracle (reserved: network requests may not use it).
 ORACLE = "oracle"
-#: The `station` field of a control message in agent mode (no station holds the actor).
-NO_STATION = "none"
+#: The `station` of a control message when no station holds the actor (docs/protocol.md).
+NO_STATION = "-"
 #: Station ids a network request may not claim.
 RESERVED_STATIONS = (ORACLE, NO_STATION)
 
@@ -178,7 +182,10 @@ class Supervisor:
         return True
 
     def release(self, req: dict, now: float) -> tuple[dict, list[dict]]:
-        """The holder gives the actor back (epoch must be the lease's): (lease_reply, controls)."""
+        """The holder gives the actor back (epoch must be the lease's): (lease_reply, controls).
+
+        The reply's epoch is the released lease's; the actor's new epoch is in the control message.
+        """
         actor, station = req["actor"], req["station"]
         controls = self.expire(now)
         rec = self.actors.get(actor)
@@ -191,8 +198,8 @@ class Supervisor:
         if lease.epoch != req["epoch"]:
             self.rejects.reject("release_stale_epoch", f"{station} for {actor}: epoch {req['epoch']} != {lease.epoch}")
             return self._reply(False, actor, station, epoch, 0.0, f"stale epoch {req['epoch']}"), controls
-        controls += self._end(rec, "end", now, f"released by {station}")
-        return self._reply(True, actor, station, rec.epoch, 0.0, "released"), controls
+        controls += self._end(rec, "released", now, f"released by {station}")
+        return self._reply(True, actor, station, lease.epoch, 0.0, "released"), controls
 
     # ------------------------------------------------------------------ time and state
 
@@ -289,7 +296,7 @@ class Supervisor:
             lease = rec.lease
             rows.append({
                 "actor": rec.actor, "mode": rec.mode, "epoch": rec.epoch, "env_steps": rec.env_steps,
-                "station": lease.station if lease else NO_STATION, "kind": lease.kind if lease else "none",
+                "station": lease.station if lease else NO_STATION, "kind": lease.kind if lease else NO_STATION,
                 "expires_in": max(0.0, lease.expires - now) if lease else 0.0,
                 "steps": lease.steps if lease else 0,
             })

@@ -246,7 +246,7 @@ class SupervisorService:
         pub = self._cmds.get(actor)
         if pub is None:
             pub = self._cmds[actor] = self._session.declare_publisher(
-                self.keys.cmd(actor), priority=self._zenoh.Priority.INTERACTIVE_HIGH, **self._block)
+                self.keys.cmd(actor), priority=self._zenoh.Priority.INTERACTIVE_HIGH, express=True, **self._block)
         return pub
 
     def _answer_pending_on_exit(self) -> None:

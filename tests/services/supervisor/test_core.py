@@ -108,8 +108,9 @@ def test_release_only_by_holder_with_current_epoch():
     r, c = sup.release({"actor": "a0", "station": "st1", "epoch": epoch - 1, "sent": 0.0}, now=0.1)
     assert not r["granted"] and "stale epoch" in r["reason"] and c == []
     r, c = sup.release({"actor": "a0", "station": "st1", "epoch": epoch, "sent": 0.0}, now=0.2)
-    assert r["granted"] and r["epoch"] == epoch + 1
+    assert r["granted"] and r["epoch"] == epoch  # the released lease's epoch
     assert [(x["mode"], x["epoch"]) for x in c] == [("agent", epoch + 1)]
+    assert [e["event"] for e in sup.pop_events()] == ["start", "released"]
     r, _ = sup.release({"actor": "a0", "station": "st1", "epoch": epoch + 1, "sent": 0.0}, now=0.3)
     assert not r["granted"] and r["reason"] == "not held"
     assert sup.rejects.snapshot() == {"release_not_holder": 2, "release_stale_epoch": 1}
