@@ -21,7 +21,8 @@
   With `max_update_debt` set, a debt beyond it is forgiven (counted as `skipped_updates`) so a
   learner slower than its actors stays close to the newest data instead of falling behind.
 - **Weights, stats, checkpoints.** `weights_message()` is the `weights` message (version = policy
-  version = gradient steps); `stats_message(now)` the `learner_stats` message; `checkpoint(path)`
+  version = gradient steps; `env_steps` = `trained_env_steps`, the env steps whose owed updates are
+  done, which is what `proctor train` would be at with as many updates); `stats_message(now)` the `learner_stats` message; `checkpoint(path)`
   / `restore(path)` save and load the learner with the stream table and every counter, atomically.
 - **End.** `done` once the ingested env steps reach `steps`; `finished` once, in addition, no update
   is owed. Batches arriving after `done` are dropped (`after_done`).
@@ -268,6 +269,21 @@ class LearnerService:
         target = math.floor(self.config.utd * eligible + 1e-9)
         return max(0, target - self.learner.updates - self.skipped_updates)
 
+    @property
+    def trained_env_steps(self) -> int:
+        """Env steps the network has been trained on at the UTD ratio: ingested steps whose updates are done.
+
+        With utd 1 that is learning_starts − 1 + updates (capped at the ingested steps), the env step
+        at which `proctor train` has the same number of updates, so evaluation curves over it line up
+        with single-process ones even when the learner lags behind fast actors. It is the `env_steps`
+        of the weights message; when no update is owed it equals the ingested steps.
+        """
+        ingested = self.learner.ingested
+        if self.updates_due() == 0:  # caught up (or not training yet, or utd 0)
+            return ingested
+        paid = math.floor((self.learner.updates + self.skipped_updates) / self.config.utd + 1e-9)
+        return min(ingested, max(1, self.learner.config.learning_starts) - 1 + paid)
+
     def step(self, n: int, now: float | None = None) -> int:
         """Take up to n gradient updates (none before the replay is ready); returns how many."""
         before = self.learner.updates
@@ -294,17 +310,18 @@ class LearnerService:
         self.weights_sent += 1
         return {
             "version": self.learner.policy_version, "learner_steps": self.learner.updates,
-            "env_steps": self.env_steps, "sent": wall_clock(), "method": self.learner.method,
+            "env_steps": self.trained_env_steps, "sent": wall_clock(), "method": self.learner.method,
             "obs_dim": self.learner.obs_dim, "act_dim": self.learner.act_dim,
             "hidden": [int(h) for h in self.learner.config.hidden], "tensors": self.learner.weights(),
         }
 
-    def stats(self, now: float | None = None) -> dict:
-        """Counters, rates and sizes (the `stats` map of `learner_stats`; also printed at exit)."""
+    def stats(self, now: float | None = None, **extra) -> dict:
+        """Counters, rates and sizes (the `stats` map of `learner_stats`; also printed at exit), plus `extra`."""
         self._mark_rate(time.monotonic() if now is None else now)
         m = self.learner.metrics()
         stats = {
-            "env_steps": self.env_steps, "steps": self.config.steps, "done": self.done,
+            "env_steps": self.env_steps, "trained_env_steps": self.trained_env_steps, "steps": self.config.steps,
+            "done": self.done,
             "learner_steps": self.learner.updates, "policy_version": self.learner.policy_version,
             "updates_due": self.updates_due(), "skipped_updates": self.skipped_updates,
             "updates_per_s": round(self._rate, 3), "utd": self.config.utd,
@@ -319,11 +336,12 @@ class LearnerService:
         }
         for s in stats["actors"].values():
             s.pop("start_sent", None)
+        stats.update(extra)
         return stats
 
-    def stats_message(self, now: float | None = None) -> dict:
+    def stats_message(self, now: float | None = None, **extra) -> dict:
         """Fields of the `learner_stats` message."""
-        return {"sent": wall_clock(), "stats": self.stats(now)}
+        return {"sent": wall_clock(), "stats": self.stats(now, **extra)}
 
     # ------------------------------------------------------------------ checkpoints
 

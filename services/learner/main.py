@@ -192,7 +192,7 @@ def run(args, stop: threading.Event | None = None) -> int:
                     broadcast()  # training has started: actors switch from random actions to the policy
                 now = time.monotonic()
                 if now >= next_stats:
-                    stats_pub.put(encode("learner_stats", service.stats_message(now)))
+                    stats_pub.put(encode("learner_stats", service.stats_message(now, queue=len(inbox))))
                     next_stats = now + cfg.stats_every
                 if now >= next_ckpt:
                     save()

@@ -125,7 +125,7 @@ def test_weights_message_versions_and_policy():
     assert w["version"] == s.learner.policy_version == w["learner_steps"] == 11
     assert w["env_steps"] == 50 and w["method"] == "hi_sac"
     policy = Policy(w["obs_dim"], w["act_dim"], w["hidden"])
-    policy.load_weights(w["tensors"])
+    policy.load_weights({k: np.array(v) for k, v in w["tensors"].items()})  # decoded arrays are read-only
     obs = np.zeros(OBS_DIM, np.float32)
     np.testing.assert_allclose(policy.act(obs, deterministic=True), s.learner.act(obs, deterministic=True), atol=1e-6)
     assert s.stats()["weights_version"] == 11
@@ -175,3 +175,17 @@ def test_restore_refuses_another_method(tmp_path):
     path = a.checkpoint(tmp_path / "learner.pt")
     with pytest.raises(ValueError, match="method"):
         service(method="ia_sac").restore(path)
+
+
+@pytest.mark.parametrize("utd", [1.0, 2.0, 0.5])
+def test_trained_env_steps_is_where_proctor_train_would_be(utd):
+    s = service(utd=utd)
+    s.on_transitions(make_batch("a", 0, n=30))
+    assert s.trained_env_steps == 30  # not training yet: everything ingested counts
+    s.on_transitions(make_batch("a", 1, n=70))  # 100 ingested, learning_starts 40
+    assert s.trained_env_steps == 39  # owes updates for steps 40..100
+    s.step(4)
+    assert s.trained_env_steps == 39 + int(4 / utd)
+    s.step(s.updates_due())
+    assert s.trained_env_steps == 100 == s.weights_message()["env_steps"]
+    assert s.stats()["trained_env_steps"] == 100
