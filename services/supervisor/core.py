@@ -94,6 +94,7 @@ class ActorRecord:
     env_steps: int = 0
     """cumulative env steps of this actor as seen by the supervisor (survives actor restarts)"""
     last_env_steps: int | None = None
+    last_human_steps: int | None = None
     last_state: dict | None = field(default=None, repr=False)
     last_state_time: float | None = None
 
@@ -204,30 +205,34 @@ class Supervisor:
     # ------------------------------------------------------------------ time and state
 
     def expire(self, now: float) -> list[dict]:
-        """End leases past their TTL (event `expired`) and oracle leases once the budget is spent
-        (event `end`); each goes back to agent mode with a new epoch."""
+        """End leases past their TTL (event `expired`) and oracle leases once the whole budget is
+        spent (event `end`); each goes back to agent mode with a new epoch.
+
+        The allowance curve paces only the *start* of oracle segments (`oracle_allowed`): a segment
+        under way may run past it (by at most one segment; the next one waits until the curve has
+        caught up), so the oracle does not flap between grant and end on every step at the curve.
+        """
         controls = []
-        oracle_ok = None
+        spent = self.budget_spent()
         for rec in self.actors.values():
             lease = rec.lease
             if lease is None:
                 continue
             if now > lease.expires:
                 controls += self._end(rec, "expired", now, f"lease of {lease.station} expired")
-            elif lease.kind == "oracle":
-                if oracle_ok is None:
-                    oracle_ok = self.oracle_allowed()
-                if not oracle_ok:
-                    controls += self._end(rec, "end", now, "intervention budget spent")
+            elif lease.kind == "oracle" and spent:
+                controls += self._end(rec, "end", now, "intervention budget spent")
         return controls
 
     def on_state(self, msg: dict, now: float) -> list[dict]:
         """Track an actor's env steps and count intervention steps of the current lease.
 
-        A step counts when the state is in human mode with the lease's station and epoch (the env
-        steps since the actor's previous state). A state with an epoch above the supervisor's (e.g.
-        after a supervisor restart) is a control the supervisor does not know: the actor is put
-        back to agent mode with a higher epoch (returned control message).
+        Steps count when the state is in human mode with the lease's station and epoch: the increase
+        of the actor's `info["human_steps"]` counter since its previous state when the actor reports
+        one (exact), else of `env_steps` (may count one agent step at the start of a lease). A
+        state with an epoch above the supervisor's (e.g. after a supervisor restart) is a control
+        the supervisor does not know: the actor is put back to agent mode with a higher epoch
+        (returned control message).
         """
         actor = msg["actor"]
         rec = self._record(actor)
@@ -235,15 +240,21 @@ class Supervisor:
             self.rejects.reject("unknown_actor", f"state from {actor}")
             return []
         steps = int(msg["env_steps"])
+        human = msg["info"].get("human_steps")
+        human = human if isinstance(human, int) and not isinstance(human, bool) and human >= 0 else None
         if rec.last_env_steps is None:  # first state: the steps so far count for the run, not a lease
-            delta = 0
             rec.env_steps += steps
+            delta = 0
         elif steps < rec.last_env_steps:  # the actor restarted and counts from 0 again
+            rec.env_steps += steps
             delta = steps
         else:
-            delta = steps - rec.last_env_steps
-        rec.env_steps += delta
-        rec.last_env_steps = steps
+            rec.env_steps += steps - rec.last_env_steps
+            if human is not None and rec.last_human_steps is not None:
+                delta = max(0, human - rec.last_human_steps)
+            else:
+                delta = steps - rec.last_env_steps
+        rec.last_env_steps, rec.last_human_steps = steps, human
         rec.last_state, rec.last_state_time = msg, now
         lease = rec.lease
         if (lease is not None and msg["mode"] == "human" and msg["epoch"] == lease.epoch
@@ -269,8 +280,12 @@ class Supervisor:
         return self.schedule.allowance(self.total_env_steps)
 
     def oracle_allowed(self) -> bool:
-        """The oracle may take (or keep) a lease: steps spent < min(budget, allowance(total steps))."""
+        """The oracle may start a segment: steps spent < min(budget, allowance(total env steps))."""
         return self.used < min(self.schedule.budget, self.allowance())
+
+    def budget_spent(self) -> bool:
+        """The whole budget is spent: the oracle's lease ends, whatever the allowance curve says."""
+        return self.used >= self.schedule.budget
 
     def lease(self, actor: str) -> Lease | None:
         rec = self.actors.get(actor)

@@ -189,3 +189,29 @@ def test_leases_message_and_control_messages_are_valid():
     assert rows["a0"]["mode"] == "agent"
     for c in sup.control_messages(0.3):
         roundtrip("control", c)
+
+
+def test_allowance_paces_oracle_starts_but_only_the_whole_budget_ends_a_segment():
+    sup = Supervisor(SupervisorConfig(budget=100, total_steps=1000, window=1.0))
+    sup.on_state(state(env_steps=10), 0.0)  # allowance(10) ~ 2
+    e = sup.takeover(req(station=ORACLE, kind="oracle"), 0.0)[0]["epoch"]
+    for i in range(1, 6):  # 5 steps: past the allowance (~3), the segment goes on
+        sup.on_state(state(seq=i, env_steps=10 + i, mode="human", epoch=e, station=ORACLE), 0.01 * i)
+    assert sup.used == 5 and sup.allowance() < 5
+    assert sup.expire(0.1) == [] and sup.lease("a0").kind == "oracle"
+    sup.release({"actor": "a0", "station": ORACLE, "epoch": e, "sent": 0.0}, 0.1)
+    r = sup.takeover(req(station=ORACLE, kind="oracle"), 0.2)[0]  # the next waits for the curve
+    assert not r["granted"] and r["reason"] == "intervention budget spent"
+
+
+def test_human_steps_counter_of_the_actor_is_preferred_over_env_steps():
+    sup = Supervisor()
+    e = sup.takeover(req(station="st1"), 0.0)[0]["epoch"]
+    s0 = state(env_steps=100)
+    s0["info"] = {"human_steps": 7}
+    sup.on_state(s0, 0.0)
+    # two env steps since the last state, one of them the agent's before the grant: counts 1
+    s1 = state(seq=1, env_steps=102, mode="human", epoch=e, station="st1")
+    s1["info"] = {"human_steps": 8}
+    sup.on_state(s1, 0.1)
+    assert sup.lease("a0").steps == 1 and sup.used == 1 and sup.total_env_steps == 102
