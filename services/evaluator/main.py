@@ -5,7 +5,8 @@ wins; nothing ever waits on us), asks the learner's queryable for the current we
 evaluates each new version it gets, and publishes a `metrics` message on `P/evaluator/metrics`
 (reliable, BLOCK) per evaluation. Exits 0 on SIGINT/SIGTERM (an evaluation in progress is
 abandoned between episodes), or with `--until-env-steps N` once it has evaluated a version trained
-on at least N env steps.
+on at least N env steps (the learner's `trained_env_steps`), after waiting up to `--exit-wait` s for
+the learner's liveliness token to go, so a finished run's learner always exits first.
 """
 from __future__ import annotations
 
@@ -48,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prefix", help="key prefix (default $PROCTOR_PREFIX or proctor)")
     parser.add_argument("--query-timeout", type=float, default=3.0,
                         help="seconds to wait for the learner's current weights at start")
+    parser.add_argument("--exit-wait", type=float, default=30.0,
+                        help="with --until-env-steps: after the last evaluation, wait up to this long for the "
+                             "learner's liveliness token to go (so the learner finishes first)")
 
 
 def config_from_args(args) -> EvaluatorConfig:
@@ -123,6 +127,7 @@ def run(args, stop: threading.Event | None = None) -> int:
                 if core.reached():
                     print(f"[evaluator] evaluated a version with env_steps >= {cfg.until_env_steps}; exiting",
                           flush=True)
+                    _wait_for_learner_exit(session, K, args.exit_wait, stop)
                     break
         finally:
             token.undeclare()
@@ -132,6 +137,16 @@ def run(args, stop: threading.Event | None = None) -> int:
                 signal.signal(s, h)
     print("[evaluator] stats " + json.dumps(core.stats()), flush=True)
     return code
+
+
+def _wait_for_learner_exit(session, K, timeout: float, stop: threading.Event) -> None:
+    """Wait (bounded) until no learner liveliness token is left: a finished run's learner leaves first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not stop.is_set():
+        replies = session.liveliness().get(K.alive("learner", "*"), timeout=1.0)
+        if not any(r.ok is not None for r in replies):
+            return
+        stop.wait(0.2)
 
 
 def main(argv=None) -> int:

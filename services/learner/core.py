@@ -233,8 +233,9 @@ class LearnerService:
         s.transitions += n
         s.human += n_human
         s.policy_version = int(versions.max())
-        self.lag_sum += int(version * n - versions.sum())
-        self.lag_count += n
+        acted = versions[versions >= 0]  # -1: random action before the actor had any weights
+        self.lag_sum += int(version * len(acted) - acted.sum())
+        self.lag_count += len(acted)
         self._forgive()
         return n
 

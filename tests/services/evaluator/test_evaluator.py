@@ -149,7 +149,14 @@ def test_weights_in_metrics_out_over_zenoh(client, tmp_path):
         leases.put(encode("leases", {"sent": time.time(), "leases": [], "budget": {"used": 11, "budget": 500}}))
         pub.put(b"garbage")  # counted, not fatal
         time.sleep(0.5)
+        token = s.liveliness().declare_token(K.alive("learner", "0"))  # a learner still finishing up
         pub.put(encode("weights", weights(learner(seed=2), 9, 300)))
+        deadline = time.monotonic() + 40
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        assert t.is_alive(), "the evaluator waits for the learner to leave before exiting"
+        token.undeclare()
         t.join(40)
         assert code == [0], "the evaluator should exit 0 after evaluating env_steps >= 300"
     finally:

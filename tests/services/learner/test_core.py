@@ -86,6 +86,7 @@ def test_human_and_agent_counts_and_policy_lag():
     v = s.learner.policy_version
     assert v > 0
     s.on_transitions(make_batch("a", 6, n=4, version=v - 3))
+    s.on_transitions(make_batch("a", 7, n=5, version=-1))  # random actions before any weights: no lag
     lag = s.stats()["policy_lag"]
     # 46 transitions at lag 0 (ingested when the learner was at version 0), 4 at lag 3
     assert lag == pytest.approx(4 * 3 / 50)
