@@ -263,9 +263,10 @@ def test_weights_with_wrong_dims_or_tensors_rejected():
     assert not core.on_weights(_weights_msg(core, 1, obs_dim=core.obs_dim + 1))
     assert not core.on_weights(_weights_msg(core, 2, act_dim=1))
     good = _weights_msg(core, 3)
-    bad_shape = dict(good["tensors"], **{"net.0.weight": np.zeros((8, core.obs_dim + 2), np.float32)})
+    name = sorted(good["tensors"])[0]
+    bad_shape = dict(good["tensors"], **{name: np.zeros((3, 3), np.float32)})
     assert not core.on_weights(_weights_msg(core, 3, tensors=bad_shape))
-    missing = {k: v for k, v in good["tensors"].items() if k != "net.0.bias"}
+    missing = {k: v for k, v in good["tensors"].items() if k != name}
     assert not core.on_weights(_weights_msg(core, 4, tensors=missing))
     assert core.rejects.snapshot() == {"weights_dims": 2, "bad_weights": 2}
     assert core.policy_version == -1 and core.policy is None

@@ -1,0 +1,97 @@
+"""Teleoperation input devices: what a station reads once per actor state update.
+
+The interface (`Device`) is deliberately small so that the scripted operator, a dVRK MTM bridge, a
+joystick or a keyboard plug in the same way:
+
+- `read(state) -> np.ndarray | None` is called by the station once per new actor `state` (a decoded
+  `state` message: `obs`, `task`, `episode`, `step`, `mode`, `info`, ...) while the station holds
+  the lease. It returns one action in the task's action space ([-1, 1]^act_dim, float) or **None
+  when there is no operator input or presence** (deadman/clutch released, operator absent, device
+  error, stale device data): the station then sends nothing and the actor holds after its deadline.
+  It must not block for long: it runs in the station's control loop, whose latency counts against
+  the actor's deadline (default 0.1 s). Devices with their own input stream (MTM topics at 100 Hz,
+  /dev/input/js0 events) should read it in their own thread and have `read` return the latest
+  mapped value, or None if that value is older than their own staleness bound.
+- `reset()` is called when the station gets a (new) lease: forget internal state (delays, grasp
+  phases, clutch offsets); a real device should also require a fresh deadman press here
+  (docs: notes/teleop.md section 7, "3 -> 2 must not re-enable").
+- `close()` releases hardware (default: nothing).
+
+Add a device by subclassing `Device` and registering a factory in `DEVICES`; `proctor attach
+--device NAME` builds it with `make_device(NAME, task, **options)`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from common.operators import OperatorQuality, make_operator
+
+
+class Device:
+    """An operator input device; see the module docstring for the contract."""
+
+    name = "device"
+
+    def read(self, state: dict) -> np.ndarray | None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """A new lease begins."""
+
+    def close(self) -> None:
+        """Release the hardware."""
+
+
+class ScriptedDevice(Device):
+    """The task's scripted operator (`common.operators`) as a device: always present.
+
+    It acts from the observation in the state, like a person watching the actor, with the
+    imperfections of `quality` (noise, reaction delay); its per-episode state is reset whenever the
+    state shows a new episode.
+    """
+
+    name = "scripted"
+
+    def __init__(self, task: str, quality: OperatorQuality | None = None, seed: int | None = None):
+        self.task = task
+        self.operator = make_operator(task, quality, seed)
+        self._episode = None
+
+    def read(self, state: dict) -> np.ndarray | None:
+        episode = state.get("episode")
+        if episode != self._episode:
+            self.operator.reset()
+            self._episode = episode
+        return self.operator.act(np.asarray(state["obs"], dtype=np.float64))
+
+    def reset(self) -> None:
+        self.operator.reset()
+        self._episode = None
+
+
+class AbsentDevice(Device):
+    """No operator at the console: never any input (the actor holds). For tests and dry runs."""
+
+    name = "absent"
+
+    def __init__(self, task: str | None = None, **_):
+        self.task = task
+
+    def read(self, state: dict) -> None:
+        return None
+
+
+def _scripted(task: str, noise: float = 0.0, delay: int = 0, seed: int | None = None, **_) -> Device:
+    return ScriptedDevice(task, OperatorQuality(noise, delay), seed)
+
+
+#: name -> factory(task, **options); options: noise, delay, seed (devices ignore what they do not use)
+DEVICES = {"scripted": _scripted, "absent": AbsentDevice}
+
+
+def make_device(name: str, task: str, **options) -> Device:
+    try:
+        factory = DEVICES[name]
+    except KeyError:
+        raise ValueError(f"unknown device {name!r}; choose from {sorted(DEVICES)}") from None
+    return factory(task, **options)

@@ -1,0 +1,291 @@
+"""`proctor attach`: a teleop station driving one actor with a device, over Zenoh.
+
+    proctor attach --actor ID --device scripted [--station-id S] [--duration SECONDS | --steps N]
+                   [--router EP] [--prefix P] [--noise X] [--delay N] [--reengage N]
+
+1. Waits for the actor's first `state` (to learn its task), builds the device.
+2. Asks `P/supervisor/takeover` for a lease (`takeover` query, `lease_reply` answer). Refused or no
+   answer: prints the reason, exits 2.
+3. Granted: for every new actor state (subscription with a ring channel of 1: only the latest state
+   matters) that `StationCore.ready` accepts, reads the device and, if it gives an action, puts a
+   `cmd` (reliable, BLOCK, express). Heartbeats every ttl/4 on `P/supervisor/heartbeat`. Controls of
+   the actor are watched to notice a lost lease.
+4. Ends after `--steps` commands or `--duration` seconds of control, or on Ctrl-C/SIGTERM: releases
+   the lease (`release` query) and exits 0. A lost lease (preempted, expired) exits 3. If the actor
+   holds (our commands came too late), the station re-engages up to `--reengage` times (release,
+   then a new takeover: a fresh grant); after that it exits 3.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+
+from common.protocol import Keys, ProtocolError, decode, encode
+from common.transport import TransportConfig, open_session
+from services.teleop.devices import DEVICES, make_device
+from services.teleop.station import StationCore
+
+log = logging.getLogger("proctor.teleop")
+
+EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_LOST = 0, 1, 2, 3
+#: sleep of the control loop when there is nothing to do (the state channel is polled)
+POLL = 0.0005
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--actor", required=True, help="actor id to drive")
+    parser.add_argument("--device", default="scripted", choices=sorted(DEVICES), help="input device (scripted)")
+    parser.add_argument("--station-id", default=None, help="this station's id (default station-{host}-{pid})")
+    end = parser.add_mutually_exclusive_group()
+    end.add_argument("--duration", type=float, default=None, help="seconds of control, then release")
+    end.add_argument("--steps", type=int, default=None, help="commands to send, then release")
+    parser.add_argument("--router", default=None, help="Zenoh router endpoint (env PROCTOR_ROUTER)")
+    parser.add_argument("--prefix", default=None, help="key prefix (env PROCTOR_PREFIX)")
+    parser.add_argument("--noise", type=float, default=0.0, help="scripted device: action noise std")
+    parser.add_argument("--delay", type=int, default=0, help="scripted device: reaction delay in steps")
+    parser.add_argument("--seed", type=int, default=None, help="scripted device: noise seed")
+    parser.add_argument("--reengage", type=int, default=3,
+                        help="times to re-request control after the actor held (3; 0: exit instead)")
+    parser.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the actor's first state (10)")
+    parser.add_argument("--reply-timeout", type=float, default=3.0, help="seconds to wait for the supervisor (3)")
+
+
+def run(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    station_id = args.station_id or f"station-{os.uname().nodename.split('.')[0]}-{os.getpid()}"
+    tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
+    options = {"noise": args.noise, "delay": args.delay, "seed": args.seed}
+    station = Station(station_id, args.actor, args.device, tc, options=options, steps=args.steps,
+                      duration=args.duration, reengage=args.reengage, wait=args.wait, reply_timeout=args.reply_timeout)
+    print("[attach] config " + json.dumps({"station": station_id, "actor": args.actor, "device": args.device,
+                                           "steps": args.steps, "duration": args.duration, "router": tc.router,
+                                           "prefix": tc.prefix, **options}), flush=True)
+    restore = _install_signal_handlers(station.stop)
+    try:
+        return station.run()
+    finally:
+        restore()
+
+
+def _install_signal_handlers(stop):
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in previous:
+        signal.signal(s, lambda signum, frame: stop())
+
+    def restore():
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+class Station:
+    """The Zenoh shell of one station; `run()` returns the exit code (see the module docstring)."""
+
+    def __init__(self, station_id: str, actor_id: str, device: str, tc: TransportConfig, *, options=None,
+                 steps: int | None = None, duration: float | None = None, reengage: int = 3,
+                 wait: float = 10.0, reply_timeout: float = 3.0, kind: str = "human", device_factory=None):
+        self.core = StationCore(station_id, actor_id, kind)
+        self.device_name, self.options = device, dict(options or {})
+        self.device_factory = device_factory or (lambda task: make_device(device, task, **self.options))
+        self.tc, self.keys = tc, Keys(tc.prefix)
+        self.steps, self.duration, self.reengage = steps, duration, reengage
+        self.wait, self.reply_timeout = wait, reply_timeout
+        self.device = None
+        self.latest = None  # the latest decoded actor state
+        self._read = None  # the state the device last read
+        self.summary: dict = {}
+        self._stop = threading.Event()
+        self._controls: queue.SimpleQueue = queue.SimpleQueue()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> int:
+        import zenoh
+
+        core, k = self.core, self.keys
+        actor = core.actor_id
+        try:
+            session = open_session(self.tc)
+        except Exception as exc:
+            print(f"[attach] cannot reach the Zenoh router at {self.tc.router}: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+        with session:
+            states = session.declare_subscriber(k.state(actor), zenoh.handlers.RingChannel(1))
+            session.declare_subscriber(k.control(actor), lambda s: self._controls.put(s.payload.to_bytes()))
+            self._cmd_pub = session.declare_publisher(
+                k.cmd(actor), congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+            self._hb_pub = session.declare_publisher(
+                k.heartbeat, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+            token = session.liveliness().declare_token(k.alive("station", core.station_id))
+            try:
+                code = self._session_body(session, states)
+            finally:
+                if core.granted:
+                    self._release(session)
+                token.undeclare()
+                if self.device is not None:
+                    self.device.close()
+        self.summary = {"station": core.station_id, "actor": actor, "exit": code, "cmds": core.cmds_sent,
+                        "leases": core.leases, "reason": core.lost_reason or core.reason,
+                        "rejects": core.rejects.snapshot()}
+        print("[attach] done " + json.dumps(self.summary), flush=True)
+        return code
+
+    # ------------------------------------------------------------------ phases
+
+    def _session_body(self, session, states) -> int:
+        core = self.core
+        first = self._first_state(states)
+        if first is None:
+            print(f"[attach] no state from actor {core.actor_id} within {self.wait:.0f} s", file=sys.stderr)
+            return EXIT_ERROR
+        self.latest = first
+        self.device = self.device_factory(first["task"])
+        if not self._take_over(session):
+            print(f"[attach] refused: {core.reason}", flush=True)
+            return EXIT_REFUSED
+        reengaged = 0
+        end = None if self.duration is None else time.monotonic() + self.duration
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if end is not None and now >= end:
+                return EXIT_OK
+            if self.steps is not None and core.cmds_sent >= self.steps:
+                return EXIT_OK
+            self._drain_controls(now)
+            self._poll_state(states)
+            if core.lost:
+                print(f"[attach] lost control: {core.lost_reason}", flush=True)
+                return EXIT_LOST
+            if core.held:
+                if reengaged >= self.reengage:
+                    print("[attach] the actor holds (commands too late); giving up", flush=True)
+                    return EXIT_LOST
+                reengaged += 1
+                print(f"[attach] the actor holds (commands too late); re-engaging ({reengaged}/{self.reengage})",
+                      flush=True)
+                self._release(session)
+                if not self._take_over(session):
+                    print(f"[attach] refused: {core.reason}", flush=True)
+                    return EXIT_REFUSED
+                continue
+            if core.heartbeat_due(now):
+                self._hb_pub.put(encode("heartbeat", core.heartbeat_message(now)))
+            # the latest state is re-checked every pass (it may have arrived before the grant), but
+            # the device reads each state message once
+            state = self.latest
+            if state is not None and state is not self._read and core.ready(state):
+                self._read = state
+                self._command(state)
+            else:
+                time.sleep(POLL)
+        return EXIT_OK
+
+    def _first_state(self, states):
+        deadline = time.monotonic() + self.wait
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            state = self._decode_state(states.try_recv())
+            if state is not None:
+                return state
+            time.sleep(0.01)
+        return None
+
+    def _take_over(self, session) -> bool:
+        core = self.core
+        payload = encode("takeover", core.takeover_message())
+        try:
+            replies = list(session.get(self.keys.takeover, payload=payload, timeout=self.reply_timeout))
+        except Exception as exc:
+            core.reason = f"takeover query failed: {exc}"
+            return False
+        for reply in replies:
+            if reply.ok is None:
+                core.reason = f"supervisor error: {reply.err.payload.to_string()}"
+                continue
+            try:
+                msg = decode("lease_reply", reply.ok.payload.to_bytes())
+            except ProtocolError as exc:
+                core.rejects.reject("malformed_lease_reply", str(exc))
+                core.reason = f"malformed reply: {exc}"
+                continue
+            granted = core.on_lease_reply(msg, time.monotonic())
+            if granted:
+                self.device.reset()
+                print(f"[attach] granted {core.actor_id} epoch {core.epoch} ttl {core.ttl:g} s ({core.reason})",
+                      flush=True)
+            return granted
+        if not replies:
+            core.reason = "no supervisor answered"
+        return False
+
+    def _release(self, session) -> None:
+        core = self.core
+        payload = encode("release", core.release_message())
+        try:
+            for reply in session.get(self.keys.release, payload=payload, timeout=self.reply_timeout):
+                if reply.ok is not None:
+                    msg = decode("lease_reply", reply.ok.payload.to_bytes())
+                    core.on_release_reply(msg)
+                    print(f"[attach] release: {msg['reason']}", flush=True)
+                    break
+            else:
+                core.granted = False
+        except Exception as exc:  # the lease then expires after its ttl
+            log.warning("release failed (the lease will expire): %s", exc)
+            core.granted = False
+
+    # ------------------------------------------------------------------ inputs / outputs
+
+    def _drain_controls(self, now: float) -> None:
+        while True:
+            try:
+                payload = self._controls.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self.core.on_control(decode("control", payload), now)
+            except ProtocolError as exc:
+                self.core.rejects.reject("malformed_control", str(exc))
+
+    def _poll_state(self, states) -> None:
+        state = self._decode_state(states.try_recv())
+        if state is not None:
+            self.latest = state
+
+    def _decode_state(self, sample):
+        if sample is None:
+            return None
+        try:
+            return decode("state", sample.payload.to_bytes())
+        except ProtocolError as exc:
+            self.core.rejects.reject("malformed_state", str(exc))
+            return None
+
+    def _command(self, state) -> bool:
+        """Read the device for `state` and send its action; True if a command went out."""
+        try:
+            action = self.device.read(state)
+        except Exception as exc:  # a failing device is an absent operator: send nothing, the actor holds
+            self.core.rejects.reject("device_error", repr(exc))
+            action = None
+        if action is None:
+            return False
+        try:
+            payload = encode("cmd", self.core.cmd_message(action, state))
+        except (ValueError, ProtocolError) as exc:  # NaN or a wrong shape from the device: never sent
+            self.core.rejects.reject("bad_device_action", str(exc))
+            return False
+        self._cmd_pub.put(payload)
+        return True
