@@ -39,3 +39,18 @@ def test_operator_output_is_in_action_space():
         a = op.act(obs)
         assert a.shape == (3,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
         obs, *_ = env.step(a)
+
+
+def test_operator_never_commands_past_the_insertion_limit():
+    """At the insertion limit a zoom-out would be rejected whole and freeze the camera."""
+    env, op = ActiveTrackEnv(), make_operator("active_track")
+    obs, _ = env.reset(seed=0)
+    env.q = np.array([0.05, 0.05, 0.0, 0.0])  # insertion at its lower limit, cube off-centre
+    env._update_camera()
+    env._observe()
+    obs = env._obs()
+    q_before = env.q.copy()
+    a = op.act(obs)
+    assert a[2] <= 0.0
+    env.step(a)
+    assert not np.allclose(env.q, q_before)  # the command was accepted

@@ -91,10 +91,9 @@ def test_active_track_oracle_keeps_the_cube_in_view():
     oracle = SafetyOracle("active_track", sup.schedule, seed=0)
     helped = run(LoopbackActor(ActiveTrackEnv(), seed=1), steps, sup, oracle)
     assert alone.lost >= 15, alone.lost  # random actions lose the cube every couple of hundred steps
-    # The remaining losses all happen with the oracle driving and the ECM at its insertion limit
-    # (q3 = 0, where random actions leave it): the scripted operator's zoom-out component makes the
-    # env reject every step (whole-step joint-limit rejection), so the camera cannot follow.
-    assert helped.lost <= alone.lost / 2.5, (helped.lost, alone.lost)
+    # The scripted operator caps its zoom-out at the insertion limit (q3 = 0, where random actions
+    # leave the ECM), so its commands are never rejected whole and the camera always follows.
+    assert helped.lost <= 1, (helped.lost, alone.lost)
     assert oracle.takeovers >= 5 and oracle.releases >= 3
     assert sup.used_by_kind["oracle"] > 0 and abs(helped.human_steps - sup.used) <= 1  # last step unseen
     assert sup.used < steps / 2  # it hands back once resolved
