@@ -45,12 +45,12 @@ def test_operator_never_commands_past_the_insertion_limit():
     """At the insertion limit a zoom-out would be rejected whole and freeze the camera."""
     env, op = ActiveTrackEnv(), make_operator("active_track")
     obs, _ = env.reset(seed=0)
-    env.q = np.array([0.05, 0.05, 0.0, 0.0])  # insertion at its lower limit, cube off-centre
+    env.q = np.array([0.25, 0.2, 0.0, 0.0])  # insertion at its lower limit, cube off-centre
     env._update_camera()
     env._observe()
     obs = env._obs()
     q_before = env.q.copy()
     a = op.act(obs)
-    assert a[2] <= 0.0
+    assert np.abs(a[:2]).max() > 0.5 and a[2] <= 0.0
     env.step(a)
     assert not np.allclose(env.q, q_before)  # the command was accepted
