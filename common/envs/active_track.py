@@ -56,6 +56,8 @@ DQ_SCALE = 0.05
 WZ_K1 = 25.0
 #: Fraction of a joint command the ECM reaches within one step (measured on SurRoL).
 TRACKING = 0.97
+#: Joint-limit check tolerance: round-off of the least-squares solve must not reject a command.
+LIMIT_TOLERANCE = 1e-9
 #: Termination bounds on the image position (SurRoL, asymmetric in x).
 VIEW_BOUNDS_X = (-1.2, 1.1)
 VIEW_BOUNDS_Y = (-1.1, 1.1)
@@ -231,8 +233,8 @@ class ActiveTrackEnv(gym.Env):
         cvc = np.clip(CVC_SCALE * action, -CVC_SCALE, CVC_SCALE)
         dq = DQ_SCALE * self.cvc_to_dq(cvc, self.wz)
         target = self.q + dq
-        if self.arm.within_limits(target):
-            self.q = self.q + TRACKING * dq
+        if self.arm.within_limits(target, tol=LIMIT_TOLERANCE):
+            self.q = self.arm.clip(self.q + TRACKING * dq)
             self._update_camera()
         self.t_index = (self.t_index + POINTS_PER_STEP) % len(self.trajectory)
         self.steps += 1

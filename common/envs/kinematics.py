@@ -98,8 +98,8 @@ class SerialArm:
         J[3:] = z * revolute
         return J
 
-    def within_limits(self, q) -> bool:
-        return all(lo <= float(v) <= hi for v, lo, hi in zip(q, self.lower, self.upper))
+    def within_limits(self, q, tol: float = 0.0) -> bool:
+        return all(lo - tol <= float(v) <= hi + tol for v, lo, hi in zip(q, self.lower, self.upper))
 
     def clip(self, q) -> np.ndarray:
         return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
