@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--exit-wait", type=float, default=30.0,
                         help="with --until-env-steps: after the last evaluation, wait up to this long for the "
                              "learner's liveliness token to go (so the learner finishes first)")
+    parser.add_argument("--exit-grace", type=float, default=3.0,
+                        help="then this many more seconds (the learner process still tears down torch after "
+                             "its token goes; `proctor up` expects the learner to exit first)")
 
 
 def config_from_args(args) -> EvaluatorConfig:
@@ -127,7 +130,8 @@ def run(args, stop: threading.Event | None = None) -> int:
                 if core.reached():
                     print(f"[evaluator] evaluated a version with env_steps >= {cfg.until_env_steps}; exiting",
                           flush=True)
-                    _wait_for_learner_exit(session, K, args.exit_wait, stop)
+                    if _wait_for_learner_exit(session, K, args.exit_wait, stop):
+                        stop.wait(args.exit_grace)
                     break
         finally:
             token.undeclare()
@@ -139,14 +143,16 @@ def run(args, stop: threading.Event | None = None) -> int:
     return code
 
 
-def _wait_for_learner_exit(session, K, timeout: float, stop: threading.Event) -> None:
-    """Wait (bounded) until no learner liveliness token is left: a finished run's learner leaves first."""
-    deadline = time.monotonic() + timeout
+def _wait_for_learner_exit(session, K, timeout: float, stop: threading.Event) -> bool:
+    """Wait (bounded) until no learner liveliness token is left; True if there was one to wait for."""
+    deadline, waited = time.monotonic() + timeout, False
     while time.monotonic() < deadline and not stop.is_set():
         replies = session.liveliness().get(K.alive("learner", "*"), timeout=1.0)
         if not any(r.ok is not None for r in replies):
-            return
+            return waited
+        waited = True
         stop.wait(0.2)
+    return waited
 
 
 def main(argv=None) -> int:

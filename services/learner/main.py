@@ -154,7 +154,8 @@ def run(args, stop: threading.Event | None = None) -> int:
         payload = encode("weights", service.weights_message())
         latest_weights[0] = payload
         weights_pub.put(payload)
-        log.info("weights v%d (env_steps %d, %d bytes)", service.learner.policy_version, service.env_steps, len(payload))
+        log.info("weights v%d (trained on %d of %d env steps, %d bytes)", service.learner.policy_version,
+                 service.trained_env_steps, service.env_steps, len(payload))
 
     def save() -> None:
         service.checkpoint(ckpt)

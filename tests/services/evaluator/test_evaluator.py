@@ -109,7 +109,7 @@ def evaluator_args(router, run_dir, *extra):
     parser = argparse.ArgumentParser()
     evaluator_main.add_arguments(parser)
     return parser.parse_args(["--router", router, "--prefix", "proctor", "--run-dir", str(run_dir),
-                              "--episodes", "2", "--episode-steps", "20", *extra])
+                              "--episodes", "2", "--episode-steps", "20", "--exit-grace", "0.2", *extra])
 
 
 def wait_alive(session, role, timeout=30.0):
