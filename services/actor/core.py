@@ -78,7 +78,8 @@ class ActorConfig:
     max_env_steps: int | None = None
     """stop after this many env steps (None: run until stopped)"""
     step_rate_hz: float | None = None
-    """env steps per second (None: as fast as possible); in human mode commands set the pace"""
+    """env steps per second in every mode (None: as fast as possible); in human mode also no faster
+    than commands arrive"""
     random_until_weights: bool = True
     """uniform random actions until the first weights arrive (else the untrained seeded network)"""
     state_rate_hz: float = 100.0

@@ -220,8 +220,8 @@ class ActorService:
                 pubs["frame"].put(encode("frame", core.frame_message(now)))
             if not stepped:
                 waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
-                if core.mode == "agent" and period:
-                    waits.append(next_step - now)
+                if period and (core.mode == "agent" or core.pending_action is not None):
+                    waits.append(next_step - now)  # the next step slot
                 for w in (core.watchdog_remaining(now), core.batch_wait(now)):
                     if w is not None:
                         waits.append(w)

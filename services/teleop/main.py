@@ -10,8 +10,9 @@
    matters) that `StationCore.ready` accepts, reads the device and, if it gives an action, puts a
    `cmd` (reliable, BLOCK, express). Heartbeats every ttl/4 on `P/supervisor/heartbeat`. Controls of
    the actor are watched to notice a lost lease.
-4. Ends after `--steps` commands or `--duration` seconds of control, or on Ctrl-C/SIGTERM: releases
-   the lease (`release` query) and exits 0. A lost lease (preempted, expired) exits 3. If the actor
+4. Ends after `--steps` commands or `--duration` seconds of control, or on Ctrl-C/SIGTERM: waits
+   (up to 0.5 s) for the state showing the last command executed, releases the lease (`release`
+   query) and exits 0. A lost lease (preempted, expired) exits 3. If the actor
    holds (our commands came too late), the station re-engages up to `--reengage` times (release,
    then a new takeover: a fresh grant); after that it exits 3.
 """
@@ -161,9 +162,9 @@ class Station:
         while not self._stop.is_set():
             now = time.monotonic()
             if end is not None and now >= end:
-                return EXIT_OK
+                break
             if self.steps is not None and core.cmds_sent >= self.steps:
-                return EXIT_OK
+                break
             self._drain_controls(now)
             self._poll_state(states)
             if core.lost:
@@ -191,7 +192,18 @@ class Station:
                 self._command(state)
             else:
                 time.sleep(POLL)
+        self._settle(states)
         return EXIT_OK
+
+    def _settle(self, states, timeout: float = 0.5) -> None:
+        """Before releasing, let the actor execute our last command (one command = one step: a
+        release arriving first would drop it)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not self._stop.is_set():
+            self._poll_state(states)
+            if self.latest is not None and self.core.acknowledged(self.latest):
+                return
+            time.sleep(POLL)
 
     def _first_state(self, states):
         deadline = time.monotonic() + self.wait

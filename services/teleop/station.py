@@ -152,3 +152,13 @@ class StationCore:
         self.cmds_sent += 1
         self._commanded_step = (int(state["epoch"]), state["episode"], state["env_steps"])
         return msg
+
+    def acknowledged(self, state: dict) -> bool:
+        """Whether `state` shows the actor past the step of our last command (or it no longer
+        matters: no command yet, another epoch, not in human mode)."""
+        if self._commanded_step is None or state["actor"] != self.actor_id:
+            return self._commanded_step is None
+        epoch, episode, env_steps = self._commanded_step
+        if int(state["epoch"]) != epoch or state["mode"] != "human":
+            return True
+        return (state["episode"], state["env_steps"]) != (episode, env_steps)

@@ -217,7 +217,13 @@ def test_human_control_commands_hold_and_fresh_grant(router, session):
     assert human.sum() == 20
 
 
-@pytest.mark.timeout(60)
+def test_frames(router, session):
+    frames = Collector(session, K.frame("a1"), "frame")
+    with running_actor(router, publish_frames=True, frame_every=5, step_rate_hz=100):
+        f = frames.wait_for(lambda f: f["seq"] >= 1, timeout=20, what="two frames")
+    assert f["image"].shape == (128, 128, 3) and f["image"].dtype == np.uint8 and f["image"].any()
+
+
 def test_cli_process_exits_cleanly_on_sigterm(router, session):
     states = Collector(session, K.state("p1"), "state")
     env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -69,6 +69,8 @@ def test_commands_only_for_our_epoch_once_per_step():
     with pytest.raises(ValueError):
         core.cmd_message([np.nan, 0, 0], state(env_steps=12))
     assert core.cmds_sent == 2
+    assert not core.acknowledged(state(env_steps=11))  # the actor has not executed the last command
+    assert core.acknowledged(state(env_steps=12)) and core.acknowledged(state(env_steps=11, mode="hold"))
 
 
 def test_hold_and_loss_detection():
