@@ -204,7 +204,8 @@ def run(args, stop: threading.Event | None = None) -> int:
                 if not owed and not inbox:
                     wake.wait(0.05)
             if finished:
-                broadcast()
+                if service.last_weights_version != service.learner.policy_version:
+                    broadcast()  # the final weights (versions stay strictly increasing: no repeat)
                 print(f"[learner] done: {service.env_steps} env steps, {service.learner.updates} updates", flush=True)
             save()
             stats_pub.put(encode("learner_stats", service.stats_message(time.monotonic())))
