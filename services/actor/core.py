@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from collections import Counter
 from dataclasses import dataclass
 
@@ -49,8 +50,11 @@ from common.transport import RejectCounter
 
 #: `station` of a control/state when nobody holds the actor (docs/protocol.md)
 NO_STATION = "-"
-#: episode reset seeds: seed * EPISODE_SEED_STRIDE + episode (as `proctor train`)
-EPISODE_SEED_STRIDE = 1_000_003
+
+
+def actor_seed(seed: int, actor_id: str) -> int:
+    """The actor's own seed: `seed` mixed with its id, so replicas given one --seed differ."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(actor_id.encode())]).generate_state(1)[0])
 
 
 @dataclass
@@ -62,7 +66,8 @@ class ActorConfig:
     task: str = "active_track"
     """active_track or gauze_retrieve (or a gymnasium id)"""
     seed: int = 0
-    """seeds episode resets (seed * 1000003 + episode), random actions and policy noise"""
+    """run seed; mixed with actor_id (`actor_seed`) it seeds episode resets, random actions and
+    policy noise, so actors of one run explore differently yet reproducibly"""
     batch_size: int = 64
     """transitions per `transitions` message"""
     max_batch_latency: float = 0.05
@@ -132,14 +137,15 @@ class ActorCore:
         self.act_dim = int(self.env.action_space.shape[0])
         self.rejects = RejectCounter(f"actor.{cfg.actor_id}")
         self.stats: Counter = Counter()  # events that are not errors (accepted, superseded, holds, ...)
-        self.rng = np.random.default_rng(cfg.seed)
+        self.seed = actor_seed(cfg.seed, cfg.actor_id)
+        self.rng = np.random.default_rng(self.seed)
 
         self.policy = None
         self.policy_version = -1
         if not cfg.random_until_weights:
             from common.learner import LearnerConfig, Policy
 
-            self.policy = Policy(self.obs_dim, self.act_dim, LearnerConfig.hidden, seed=cfg.seed)
+            self.policy = Policy(self.obs_dim, self.act_dim, LearnerConfig.hidden, seed=self.seed)
 
         # control state
         self.control_mode = "agent"
@@ -162,8 +168,7 @@ class ActorCore:
         self.last_episode: dict = {}
         self.obs: np.ndarray | None = None
         self.last_info: dict = {}
-        self.last_action: np.ndarray | None = None
-        self.last_human = False
+        self.last_human = False  # whether the latest step was a human one
 
         # outbox
         self._rows: list[tuple] = []
@@ -303,7 +308,7 @@ class ActorCore:
         try:
             policy = self.policy
             if policy is None or tuple(policy.actor.hidden) != hidden:
-                policy = Policy(self.obs_dim, self.act_dim, hidden, seed=self.cfg.seed)
+                policy = Policy(self.obs_dim, self.act_dim, hidden, seed=self.seed)
             # decoded arrays are read-only views of the payload; torch wants writable ones
             tensors = {str(k): np.array(v, dtype=np.float32) for k, v in msg["tensors"].items()}
             policy.load_weights(tensors)  # checks names and shapes before loading
@@ -342,7 +347,8 @@ class ActorCore:
 
     def _begin_episode(self) -> None:
         options = {"episode_steps": self.cfg.episode_steps} if self.cfg.episode_steps else None
-        self.obs, info = self.env.reset(seed=self.cfg.seed * EPISODE_SEED_STRIDE + self.episode, options=options)
+        episode_seed = int(np.random.SeedSequence([self.seed, self.episode]).generate_state(1)[0])
+        self.obs, info = self.env.reset(seed=episode_seed, options=options)
         self.obs = np.asarray(self.obs, dtype=np.float32)
         self.last_info = dict(info)
         self.step = 0
@@ -359,7 +365,7 @@ class ActorCore:
         self.step += 1
         self.episode_return += float(reward)
         self.last_info = dict(info)
-        self.last_action, self.last_human = action, human
+        self.last_human = human
         if terminated or truncated:
             self.last_episode = {
                 "episode": self.episode, "return": self.episode_return, "steps": self.step,

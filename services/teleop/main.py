@@ -1,11 +1,13 @@
 """`proctor attach`: a teleop station driving one actor with a device, over Zenoh.
 
     proctor attach --actor ID --device scripted [--station-id S] [--duration SECONDS | --steps N]
-                   [--router EP] [--prefix P] [--noise X] [--delay N] [--reengage N]
+                   [--router EP] [--prefix P] [--noise X] [--delay N] [--reengage N] [--wait S]
+                   [--start-delay S]
 
 1. Waits for the actor's first `state` (to learn its task), builds the device.
-2. Asks `P/supervisor/takeover` for a lease (`takeover` query, `lease_reply` answer). Refused or no
-   answer: prints the reason, exits 2.
+2. Asks `P/supervisor/takeover` for a lease (`takeover` query, `lease_reply` answer), retrying for
+   up to `--wait` seconds while no supervisor answers. Refused (or still no answer): prints the
+   reason, exits 2.
 3. Granted: for every new actor state (subscription with a ring channel of 1: only the latest state
    matters) that `StationCore.ready` accepts, reads the device and, if it gives an action, puts a
    `cmd` (reliable, BLOCK, express). Heartbeats every ttl/4 on `P/supervisor/heartbeat`. Controls of
@@ -36,6 +38,8 @@ from services.teleop.station import StationCore
 log = logging.getLogger("proctor.teleop")
 
 EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_LOST = 0, 1, 2, 3
+#: the reason when no supervisor replies to a takeover (retried for up to --wait seconds)
+NO_ANSWER = "no supervisor answered"
 #: sleep of the control loop when there is nothing to do (the state channel is polled)
 POLL = 0.0005
 
@@ -54,7 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="scripted device: noise seed")
     parser.add_argument("--reengage", type=int, default=3,
                         help="times to re-request control after the actor held (3; 0: exit instead)")
-    parser.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the actor's first state (10)")
+    parser.add_argument("--wait", type=float, default=10.0,
+                        help="seconds to wait for the actor's first state and for a supervisor to answer (10)")
+    parser.add_argument("--start-delay", type=float, default=0.0, help="seconds to sleep before starting (0)")
     parser.add_argument("--reply-timeout", type=float, default=3.0, help="seconds to wait for the supervisor (3)")
 
 
@@ -70,6 +76,8 @@ def run(args) -> int:
                                            "prefix": tc.prefix, **options}), flush=True)
     restore = _install_signal_handlers(station.stop)
     try:
+        if args.start_delay > 0 and station.stopped.wait(args.start_delay):
+            return EXIT_OK
         return station.run()
     finally:
         restore()
@@ -110,6 +118,10 @@ class Station:
 
     def stop(self) -> None:
         self._stop.set()
+
+    @property
+    def stopped(self) -> threading.Event:
+        return self._stop
 
     def run(self) -> int:
         import zenoh
@@ -154,9 +166,11 @@ class Station:
             return EXIT_ERROR
         self.latest = first
         self.device = self.device_factory(first["task"])
-        if not self._take_over(session):
-            print(f"[attach] refused: {core.reason}", flush=True)
-            return EXIT_REFUSED
+        give_up = time.monotonic() + self.wait
+        while not self._take_over(session):
+            if core.reason != NO_ANSWER or time.monotonic() >= give_up or self._stop.wait(0.5):
+                print(f"[attach] refused: {core.reason}", flush=True)
+                return EXIT_REFUSED
         reengaged = 0
         end = None if self.duration is None else time.monotonic() + self.duration
         while not self._stop.is_set():
@@ -239,7 +253,7 @@ class Station:
                       flush=True)
             return granted
         if not replies:
-            core.reason = "no supervisor answered"
+            core.reason = NO_ANSWER
         return False
 
     def _release(self, session) -> None:

@@ -309,3 +309,14 @@ def test_agent_republish_with_any_station_label():
     # the supervisor's agent-mode control at epoch 0 may name "none" rather than "-"
     assert core.on_control(control(mode="agent", epoch=0, station="none"), 0.0)
     assert core.rejects.total == 0 and core.mode == "agent" and core.tick(0.01)
+
+
+def test_replicas_with_one_seed_differ_but_are_reproducible():
+    def first_obs(actor_id):
+        c = ActorCore(ActorConfig(actor_id=actor_id, seed=7))
+        return c.obs.copy(), c.rng.uniform()
+
+    a, b, a2 = first_obs("actor-0"), first_obs("actor-1"), first_obs("actor-0")
+    assert not np.array_equal(a[0], b[0]) and a[1] != b[1]
+    np.testing.assert_array_equal(a[0], a2[0])
+    assert a[1] == a2[1]

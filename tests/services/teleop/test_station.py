@@ -207,9 +207,10 @@ def test_refused_exits_2(router, make_supervisor, actor_factory, capsys):
 
 def test_no_supervisor_is_a_refusal(router, actor_factory):
     with actor_factory():
-        st = station(router, steps=5, reply_timeout=1.0)
+        st = station(router, steps=5, reply_timeout=1.0, wait=1.0)
+        t0 = time.monotonic()
         assert st.run() == EXIT_REFUSED
-        assert st.core.reason == "no supervisor answered"
+        assert st.core.reason == "no supervisor answered" and time.monotonic() - t0 >= 1.0  # retried
 
 
 def test_preempted_station_stops_and_exits_3(router, session, supervisor, actor_factory):
@@ -275,3 +276,13 @@ def test_reengage_after_hold(router, session, supervisor, actor_factory):
         s = states.wait_for(lambda s: s["mode"] == "agent" and s["epoch"] == 4, what="agent at epoch 4")
         assert s["info"]["human_steps"] == 20
 
+
+
+def test_takeover_retried_until_a_supervisor_answers(router, session, make_supervisor, actor_factory):
+    with actor_factory(deadline=1.0):
+        st = station(router, steps=5, wait=15.0, reply_timeout=1.0)
+        thread, result = in_thread(st.run)
+        time.sleep(1.0)  # the station asks, nobody answers yet
+        make_supervisor()
+        thread.join(20)
+        assert result["rc"] == EXIT_OK and st.core.cmds_sent == 5
