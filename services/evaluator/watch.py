@@ -45,8 +45,6 @@ def format_leases(m: dict) -> str:
 
 
 def run(args, stop: threading.Event | None = None, out=None) -> int:
-    import zenoh
-
     from common.protocol import Keys, ProtocolError, decode
     from common.transport import RejectCounter, TransportConfig, open_session
 

@@ -180,9 +180,8 @@ def run(args, stop: threading.Event | None = None) -> int:
         try:
             while not stop.is_set():
                 wake.clear()
-                ingested = 0
                 for _ in range(len(inbox)):
-                    ingested += service.on_transitions(inbox.popleft())
+                    service.on_transitions(inbox.popleft())
                 owed = service.updates_due()
                 if owed:
                     room = cfg.weights_every - service.learner.updates % cfg.weights_every
