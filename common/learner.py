@@ -37,7 +37,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from common.nets import Actor, Discriminator, TwinCritic, polyak_update
+from common.nets import (LOG_STD_MAX, LOG_STD_MIN, Actor, Discriminator, StackRunner, TwinCritic, attach_grads,
+                         polyak_update, squashed_gaussian)
 from common.replay import FIELDS, OPTIONAL_FIELDS, DualReplay
 
 METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
@@ -218,6 +219,38 @@ def validate_batch(batch: Mapping, obs_dim: int, act_dim: int) -> dict[str, np.n
     return out
 
 
+class _FusedAdamStep:
+    """`torch.optim.Adam(fused=True).step()` without its per-call Python bookkeeping.
+
+    Calls `torch._fused_adam_` on the optimiser's own state tensors (the same call Adam makes),
+    saving ~80 µs a step on CPU. The first step goes through `opt.step()` to create the state;
+    call `reset()` after `opt.load_state_dict`, which replaces the state tensors.
+    """
+
+    def __init__(self, opt: torch.optim.Adam):
+        self.opt, self._lists = opt, None
+
+    def reset(self) -> None:
+        self._lists = None
+
+    def step(self) -> None:
+        if self._lists is None:
+            params = [p for g in self.opt.param_groups for p in g["params"]]
+            if any(p not in self.opt.state for p in params):
+                self.opt.step()
+                return
+            state = [self.opt.state[p] for p in params]
+            self._lists = (params, [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state],
+                           [s["step"] for s in state])
+        params, exp_avgs, exp_avg_sqs, steps = self._lists
+        grads = [p.grad for p in params]
+        g = self.opt.param_groups[0]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
+                           beta1=g["betas"][0], beta2=g["betas"][1], weight_decay=g["weight_decay"],
+                           eps=g["eps"], maximize=False, grad_scale=None, found_inf=None)
+
+
 # --- Acting ---
 
 
@@ -263,10 +296,10 @@ class Policy:
     @classmethod
     def from_weights(cls, weights: Mapping[str, np.ndarray], seed: int = 0) -> "Policy":
         """Build a Policy whose sizes are read off the weight shapes of an `Actor`."""
-        layer_ids = sorted({int(k.split(".")[1]) for k in weights if k.endswith(".weight")})
-        shapes = [np.shape(weights[f"net.{i}.weight"]) for i in layer_ids]  # [out, in]
-        obs_dim, act_dim = shapes[0][1], shapes[-1][0] // 2
-        policy = cls(obs_dim, act_dim, [s[0] for s in shapes[:-1]], seed)
+        n_layers = len([k for k in weights if k.endswith(".weight")])
+        shapes = [np.shape(weights[f"net.layers.{i}.weight"]) for i in range(n_layers)]  # [1, in, out]
+        obs_dim, act_dim = shapes[0][1], shapes[-1][2] // 2
+        policy = cls(obs_dim, act_dim, [s[2] for s in shapes[:-1]], seed)
         policy.load_weights(weights)
         return policy
 
@@ -306,6 +339,7 @@ class Learner:
         self.actor_opt = torch.optim.Adam(self._pi_params, **adam)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), **adam)
         self.disc_opt = torch.optim.Adam(self.disc.parameters(), **{**adam, "lr": cfg.disc_lr or cfg.lr})
+        self._steppers = {name: _FusedAdamStep(getattr(self, name)) for name in ("actor_opt", "critic_opt", "disc_opt")}
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
 
@@ -314,23 +348,46 @@ class Learner:
         self._act_gen = torch.Generator().manual_seed(cfg.seed + 1)  # act() noise
         self._eps = torch.empty(2, cfg.batch_size, act_dim)
         self._batches = {src: self._alloc_batch() for src in ("all", "human", "agent")}
+        self._build_runners()
 
         self.updates = 0  # gradient steps done; also the policy version
         self.disc_updates = 0
         self.ingested = 0
         self._last: dict[str, float] = {}
 
+    def _build_runners(self) -> None:
+        """Persistent .grad buffers and the hand-written forward/backward runners (common.nets)."""
+        B, O, A = self.config.batch_size, self.obs_dim, self.act_dim
+        for module in (self.actor, self.critic, self.disc):
+            attach_grads(module)
+        self.log_alpha.grad = torch.zeros(())
+        self._run_pi = StackRunner(self.actor.net, B)  # actor on s' (target), then on s
+        self._run_q = StackRunner(self.critic.net, B)  # both twins at once
+        self._run_qt = StackRunner(self.critic_target.net, B, buffers=self._run_q)
+        self._x = torch.empty(B, O + A)  # [obs | action] input of critics and D
+        self._g_pi = torch.empty(1, B, 2 * A)  # dL/d[mean | log_std raw]
+        if self.method == "ia_sac":
+            self._run_bc = StackRunner(self.actor.net, B)
+            self._g_bc = torch.zeros(1, B, 2 * A)  # the log-std half stays zero
+        if self.method == "gail_sac":
+            self._run_d = StackRunner(self.disc.net, 2 * B)  # D step on [R_E batch; R_A batch]
+            self._run_d_pi = StackRunner(self.disc.net, B)  # imitation term on [s, ã]
+            self._xd = torch.empty(2 * B, O + A)
+            self._gd = torch.empty(1, 2 * B, 1)
+
     def _alloc_batch(self):
-        """Preallocated numpy sample buffers and zero-copy torch views of them."""
-        B = self.config.batch_size
-        specs = self.replay.agent.specs
-        arrays = {k: np.empty((B, *specs[k][0]), specs[k][1]) for k in _TRAIN_KEYS}
-        return arrays, {k: torch.from_numpy(v) for k, v in arrays.items()}
+        """A preallocated packed-row sample buffer and zero-copy torch views of its fields."""
+        slices = self.replay.agent.packed_slices
+        rows = np.empty((self.config.batch_size, slices["terminated"].stop), np.float32)
+        t, specs = torch.from_numpy(rows), self.replay.agent.specs
+        views = {k: t[:, sl] if specs[k][0] else t[:, sl.start] for k, sl in slices.items()}
+        return rows, views
 
     def _sample(self, source: str) -> dict[str, torch.Tensor]:
-        arrays, tensors = self._batches[source]
-        self.replay.sample(self.config.batch_size, self._np_rng, source, _TRAIN_KEYS, out=arrays)
-        return tensors
+        """Batch of `_TRAIN_KEYS` fields from `source` (views of a reused buffer)."""
+        rows, views = self._batches[source]
+        self.replay.sample_packed(self.config.batch_size, self._np_rng, source, rows)
+        return views
 
     # --- data in ---
 
@@ -376,73 +433,110 @@ class Learner:
         self._last.update(zip(names, means))
         return self.metrics()
 
-    def _discriminator_step(self, logs) -> None:
-        human, agent = self._sample("human"), self._sample("agent")
-        logit_h = self.disc(human["obs"], human["action"])
-        logit_a = self.disc(agent["obs"], agent["action"])
-        loss = discriminator_loss(logit_h, logit_a)
-        self.disc_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.disc_opt.step()
-        self.disc_updates += 1
-        with torch.no_grad():
-            logs.setdefault("loss/discriminator", []).append(loss.detach())
-            logs.setdefault("disc/d_human", []).append(torch.sigmoid(logit_h).mean())
-            logs.setdefault("disc/d_agent", []).append(torch.sigmoid(logit_a).mean())
-            acc = ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5
-            logs.setdefault("disc/accuracy", []).append(acc)
+    # Both steps below run under no_grad: gradients come from the hand-written backward passes
+    # (common.nets.StackRunner) and the closed-form derivatives noted inline; the tests check them
+    # against autograd on the nn.Module definitions.
 
+    @torch.no_grad()
+    def _discriminator_step(self, logs) -> None:
+        B, O = self.config.batch_size, self.obs_dim
+        human, agent = self._sample("human"), self._sample("agent")
+        x = self._xd
+        x[:B, :O], x[:B, O:], x[B:, :O], x[B:, O:] = human["obs"], human["action"], agent["obs"], agent["action"]
+        logits = self._run_d.forward(x)[0, :, 0]
+        logit_h, logit_a = logits[:B], logits[B:]
+        loss = discriminator_loss(logit_h, logit_a)
+        # d/dl softplus(-l) = -sigmoid(-l);  d/dl softplus(l) = sigmoid(l)
+        g = self._gd[0, :, 0]
+        torch.sigmoid(-logit_h, out=g[:B]).mul_(-1.0 / B)
+        torch.sigmoid(logit_a, out=g[B:]).mul_(1.0 / B)
+        self._run_d.backward(self._gd)
+        self._steppers["disc_opt"].step()
+        self.disc_updates += 1
+        logs.setdefault("loss/discriminator", []).append(loss)
+        logs.setdefault("disc/d_human", []).append(torch.sigmoid(logit_h).mean())
+        logs.setdefault("disc/d_agent", []).append(torch.sigmoid(logit_a).mean())
+        acc = ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5
+        logs.setdefault("disc/accuracy", []).append(acc)
+
+    def _policy_forward(self, runner: StackRunner, obs: torch.Tensor, eps: torch.Tensor):
+        """Squashed-Gaussian sample from the actor runner; returns (a, logp, std, raw log-std)."""
+        A = self.act_dim
+        out = runner.forward(obs)[0]
+        mean, raw = out[:, :A], out[:, A:]
+        log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        std = log_std.exp()
+        a, logp = squashed_gaussian(mean, log_std, eps, std)
+        return a, logp, std, raw
+
+    @torch.no_grad()
     def _gradient_step(self, logs) -> None:
         cfg = self.config
+        B, O, A = cfg.batch_size, self.obs_dim, self.act_dim
         b = self._sample("all")
         obs, action, reward, next_obs, terminated = (b[k] for k in _TRAIN_KEYS)
         eps = self._eps.normal_(generator=self._gen)
-        alpha = self.log_alpha.detach().exp()
+        alpha = self.log_alpha.exp()
+        x = self._x
 
-        # Critic (Eq. 3 / 11).
-        with torch.no_grad():
-            a_next, logp_next, _ = self.actor.sample(next_obs, eps[1])
-            q_next = self.critic_target(next_obs, a_next).amin(0)
-            y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
-        q = self.critic(obs, action)
-        loss_q = critic_loss(q, y)
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_opt.step()
+        # Critic (Eq. 3 / 11): y = r + γ(1 − term)(min_i Q̄_i(s', a') − α log π(a'|s')).
+        a_next, logp_next, _, _ = self._policy_forward(self._run_pi, next_obs, eps[1])
+        x[:, :O], x[:, O:] = next_obs, a_next
+        q_next = self._run_qt.forward(x).squeeze(2).amin(0)
+        y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
+        x[:, :O], x[:, O:] = obs, action
+        q = self._run_q.forward(x).squeeze(2)  # [2, B]
+        diff = q - y
+        loss_q = 0.5 * diff.square().mean(-1).sum()
+        diff.mul_(1.0 / B)  # dJ_Q/dQ_i = (Q_i − y) / B
+        self._run_q.backward(diff.unsqueeze(2))
+        self._steppers["critic_opt"].step()
 
-        # Actor (Eq. 4, 9 or 12) and temperature, one autograd.grad call w.r.t. the actor and
-        # log α only, so no critic/discriminator weight gradients are computed. log α shares the
-        # actor's Adam (same lr; Adam is per-element, so this equals a separate optimiser).
-        a_pi, logp_pi, _ = self.actor.sample(obs, eps[0])
-        q_pi = self.critic(obs, a_pi).amin(0)
-        loss_pi = sac_actor_loss(q_pi, logp_pi, alpha)
-        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
-        total = loss_pi + loss_alpha
+        # Actor (Eq. 4, 9 or 12) against the updated critic, and the temperature.
+        a_pi, logp_pi, std, raw = self._policy_forward(self._run_pi, obs, eps[0])
+        x[:, O:] = a_pi  # x[:, :O] still holds obs
+        q_all = self._run_q.forward(x).squeeze(2)  # [2, B]
+        q_pi, which = q_all.min(0)
+        loss_pi = (alpha * logp_pi - q_pi).mean()
+        # dL/dQ_min = −1/B, routed to whichever twin is the minimum.
+        g_a = self._run_q.input_grad_routed(which, -1.0 / B)[:, O:]
+        if self.method == "gail_sac" and self.disc_updates > 0:
+            logit_pi = self._run_d_pi.forward(x)[0, :, 0]
+            loss_im = gail_imitation_loss(logit_pi, cfg.omega)
+            # d/dl [−ω/B · log sigmoid(l)] = −ω/B · sigmoid(−l)
+            g_l = torch.sigmoid(-logit_pi).mul_(-cfg.omega / B).view(1, B, 1)
+            g_a += self._run_d_pi.backward(g_l, weight_grads=False, input_grad=True)[:, O:]
+            logs.setdefault("loss/imitation", []).append(loss_im)
+            logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi).mean())
+        # Through a = tanh(u), u = mean + σε, with dlogπ/du = 2a, dlogπ/dlogσ = −1 (direct):
+        w = alpha / B  # dL/dlogπ per sample
+        du = g_a.mul_(1.0 - a_pi.square()).add_(a_pi * (2.0 * w))
+        g = self._g_pi[0]
+        g[:, :A] = du
+        g[:, A:] = (du * std * eps[0] - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
+        self._run_pi.backward(self._g_pi)
         if self.method == "ia_sac" and len(self.replay.human) > 0:
             human = self._sample("human")
-            loss_bc = bc_loss(self.actor.deterministic(human["obs"]), human["action"], cfg.omega)
-            total = total + loss_bc
-            logs.setdefault("loss/bc", []).append(loss_bc.detach())
-        elif self.method == "gail_sac" and self.disc_updates > 0:
-            logit_pi = self.disc(obs, a_pi)
-            loss_im = gail_imitation_loss(logit_pi, cfg.omega)
-            total = total + loss_im
-            logs.setdefault("loss/imitation", []).append(loss_im.detach())
-            logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi.detach()).mean())
-        grads = torch.autograd.grad(total, self._pi_params)
-        for p, g in zip(self._pi_params, grads):
-            p.grad = g
-        self.actor_opt.step()
+            pi_e = torch.tanh(self._run_bc.forward(human["obs"])[0, :, :A])
+            loss_bc = bc_loss(pi_e, human["action"], cfg.omega)
+            # d/dmean ω/B Σ||tanh(mean) − a||² = 2ω/B (π − a)(1 − π²)
+            self._g_bc[0, :, :A] = (pi_e - human["action"]).mul_(1.0 - pi_e.square()).mul_(2.0 * cfg.omega / B)
+            self._run_bc.backward(self._g_bc, accumulate=True)
+            logs.setdefault("loss/bc", []).append(loss_bc)
+        mean_logp = logp_pi.mean()
+        loss_alpha = -(self.log_alpha * (mean_logp + self.target_entropy))
+        torch.neg(mean_logp + self.target_entropy, out=self.log_alpha.grad)
+        self._steppers["actor_opt"].step()
 
         polyak_update(self._target_params, self._critic_params, cfg.tau)
         self.updates += 1
 
-        logs.setdefault("loss/critic", []).append(loss_q.detach())
-        logs.setdefault("loss/actor", []).append(loss_pi.detach())
-        logs.setdefault("loss/alpha", []).append(loss_alpha.detach())
+        logs.setdefault("loss/critic", []).append(loss_q)
+        logs.setdefault("loss/actor", []).append(loss_pi)
+        logs.setdefault("loss/alpha", []).append(loss_alpha)
         logs.setdefault("alpha", []).append(alpha)
-        logs.setdefault("q/mean", []).append(q.detach().mean())
-        logs.setdefault("policy/entropy", []).append(-logp_pi.detach().mean())
+        logs.setdefault("q/mean", []).append(q.mean())
+        logs.setdefault("policy/entropy", []).append(-mean_logp)
 
     # --- acting and parameters ---
 
@@ -520,6 +614,8 @@ class Learner:
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.disc_opt.load_state_dict(state["disc_opt"])
+        for stepper in self._steppers.values():
+            stepper.reset()
         self.replay.load_state_dict(_map_arrays(state["replay"], lambda t: np.asarray(t)))
         self._np_rng.bit_generator.state = state["np_rng"]
         self._gen.set_state(state["torch_gen"])

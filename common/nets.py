@@ -1,4 +1,4 @@
-"""Networks of the learning core: squashed-Gaussian actor, batched twin critics, discriminator.
+"""Networks of the learning core: squashed-Gaussian actor, twin critics, discriminator.
 
 All networks work in the *normalised* action space [-1, 1]^act_dim (the actor is tanh-squashed);
 environments with other bounds rescale at the edge (see `common/pendulum_check.py`).
@@ -6,8 +6,15 @@ environments with other bounds rescale at the edge (see `common/pendulum_check.p
 - `Actor(obs) -> (mean, log_std)`; `Actor.sample(obs, eps)` gives a reparameterised tanh action and
   its log-probability; `Actor.deterministic(obs)` gives tanh(mean), the action used by the BC term.
 - `TwinCritic(obs, act) -> [2, B]`: both Q-functions as one ensembled MLP whose weights have shape
-  [2, in, out] and are applied with `torch.baddbmm`, so the twins cost one kernel call per layer.
+  [2, in, out] (applied with `torch.baddbmm` in the autograd path).
 - `Discriminator(obs, act) -> [B]` logits; sigmoid(logit) is the probability that the action is human.
+
+All three are built on `DenseStack`, n independent ReLU MLPs with weights [n, in, out]. Besides the
+ordinary autograd `forward`, a stack can be run by hand with `StackRunner`: forward and backward
+written as explicit matmuls into preallocated buffers, with no autograd graph and no allocation
+per step. `common.learner` uses the runners for its gradient steps (the per-op cost of autograd
+and of fresh activation buffers dominates on a small CPU); the autograd path stays the reference,
+and the tests check that both give the same gradients.
 """
 from __future__ import annotations
 
@@ -24,33 +31,64 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _LOG_2 = math.log(2.0)
 
 
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
-    """Linear/ReLU stack in_dim -> hidden... -> out_dim (no activation on the output).
-
-    The ReLUs are in place: each overwrites the fresh Linear output, which saves one activation
-    buffer per layer (autograd keeps the ReLU output for the backward pass).
-    """
-    layers: list[nn.Module] = []
-    last = in_dim
-    for width in hidden:
-        layers += [nn.Linear(last, width), nn.ReLU(inplace=True)]
-        last = width
-    layers.append(nn.Linear(last, out_dim))
-    return nn.Sequential(*layers)
-
-
-def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor):
+def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor,
+                      std: torch.Tensor | None = None):
     """Reparameterised tanh-Gaussian sample a = tanh(mean + std * eps) and log pi(a|s), shape [B].
 
     log pi(a|s) = sum_i [N(u_i; mean_i, std_i) log-density] - sum_i log(1 - tanh(u_i)^2), where the
     tanh correction uses the stable identity log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)).
+    `std` may be passed if exp(log_std) is already at hand.
     """
-    u = torch.addcmul(mean, log_std.exp(), eps)
+    u = torch.addcmul(mean, log_std.exp() if std is None else std, eps)
     action = torch.tanh(u)
     # Σ_i [−½ε_i² − log σ_i − ½log 2π − 2(log 2 − u_i − softplus(−2u_i))], grouped to cut tensor ops.
     per_dim = (u + F.softplus(-2.0 * u)).mul_(2.0).sub_(log_std).addcmul_(eps, eps, value=-0.5)
     log_prob = per_dim.sum(-1) - eps.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2)
     return action, log_prob
+
+
+class EnsembleLinear(nn.Module):
+    """`n` independent linear layers: weight [n, in, out], bias [n, 1, out].
+
+    Initialised like `nn.Linear` (uniform in +-1/sqrt(in) for weight and bias), member by member.
+    """
+
+    def __init__(self, n: int, in_dim: int, out_dim: int):
+        super().__init__()
+        self.in_dim, self.out_dim = in_dim, out_dim
+        bound = 1.0 / math.sqrt(in_dim)
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [n, B, in] -> [n, B, out]."""
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class DenseStack(nn.Module):
+    """`n` independent MLPs in_dim -> hidden... -> out_dim with ReLUs between layers."""
+
+    def __init__(self, in_dim: int, hidden: Sequence[int], out_dim: int, n: int = 1):
+        super().__init__()
+        self.n, self.in_dim, self.out_dim, self.hidden = n, in_dim, out_dim, tuple(hidden)
+        dims = [in_dim, *hidden, out_dim]
+        self.layers = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, in] (shared by all members) -> [n, B, out]."""
+        last = len(self.layers) - 1
+        if self.n == 1:  # plain addmm: cheaper than a batch of one
+            for i, layer in enumerate(self.layers):
+                x = torch.addmm(layer.bias[0], x, layer.weight[0])
+                if i < last:
+                    x = torch.relu_(x)
+            return x.unsqueeze(0)
+        x = x.unsqueeze(0).expand(self.n, -1, -1)
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < last:
+                x = torch.relu_(x)
+        return x
 
 
 class Actor(nn.Module):
@@ -60,10 +98,10 @@ class Actor(nn.Module):
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
         # One output layer for [mean | log_std] keeps it to one matmul.
-        self.net = mlp(obs_dim, hidden, 2 * act_dim)
+        self.net = DenseStack(obs_dim, hidden, 2 * act_dim)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        mean, log_std = self.net(obs)[0].chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, obs: torch.Tensor, eps: torch.Tensor):
@@ -77,44 +115,16 @@ class Actor(nn.Module):
         return torch.tanh(self(obs)[0])
 
 
-class EnsembleLinear(nn.Module):
-    """`n` independent linear layers applied at once: x [n, B, in] -> [n, B, out] via baddbmm.
-
-    Initialised like `nn.Linear` (uniform in +-1/sqrt(in) for weight and bias), member by member.
-    """
-
-    def __init__(self, n: int, in_dim: int, out_dim: int):
-        super().__init__()
-        bound = 1.0 / math.sqrt(in_dim)
-        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
 class TwinCritic(nn.Module):
     """Q_1, Q_2 as one ensemble of `n` MLPs on [obs, act]; forward returns [n, B]."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2):
         super().__init__()
         self.n = n
-        dims = [obs_dim + act_dim, *hidden, 1]
-        self.layers = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
+        self.net = DenseStack(obs_dim + act_dim, hidden, 1, n)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([obs, act], dim=-1)
-        return self.forward_joint(x)
-
-    def forward_joint(self, x: torch.Tensor) -> torch.Tensor:
-        """Q-values for a pre-concatenated [B, obs+act] input (skips the cat)."""
-        x = x.unsqueeze(0).expand(self.n, -1, -1)
-        last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < last:
-                x = torch.relu_(x)
-        return x.squeeze(-1)
+        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 
 class Discriminator(nn.Module):
@@ -122,13 +132,130 @@ class Discriminator(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256)):
         super().__init__()
-        self.net = mlp(obs_dim + act_dim, hidden, 1)
+        self.net = DenseStack(obs_dim + act_dim, hidden, 1)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
+        return self.net(torch.cat([obs, act], dim=-1))[0].squeeze(-1)
 
 
 def polyak_update(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], tau: float) -> None:
     """target <- tau * source + (1 - tau) * target, in place, one fused foreach call."""
     with torch.no_grad():
         torch._foreach_lerp_(list(target), list(source), tau)
+
+
+# --- Hand-written forward/backward ---
+
+
+def attach_grads(module: nn.Module) -> None:
+    """Give every parameter a persistent zero `.grad` buffer that the runners write into."""
+    for p in module.parameters():
+        if p.grad is None:
+            p.grad = torch.zeros_like(p)
+
+
+def _bmm(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor) -> None:
+    """out = a @ b for [n, ., .] tensors; a plain mm when n == 1 (cheaper than a batch of one)."""
+    if out.shape[0] == 1:
+        torch.mm(a[0], b[0], out=out[0])
+    else:
+        torch.bmm(a, b, out=out)
+
+
+def _baddbmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor, out: torch.Tensor) -> None:
+    """out = bias + a @ b for [n, ., .] tensors (bias [n, 1, out])."""
+    if out.shape[0] == 1:
+        torch.addmm(bias[0, 0], a[0], b[0], out=out[0])
+    else:
+        torch.baddbmm(bias, a, b, out=out)
+
+
+class StackRunner:
+    """Forward/backward of all members of a `DenseStack` at a fixed batch size, by hand.
+
+    `forward(x)` keeps each layer's output (after ReLU) in its own [n, B, width] buffer;
+    `backward(g)` then propagates g = dL/d(output) [n, B, out] back through the same call, writing
+    weight gradients straight into the parameters' persistent `.grad` buffers (see `attach_grads`)
+    and/or returning dL/dx [B, in] summed over the members. Buffers are reused on every call: a
+    second `forward` overwrites what the first one kept. Weight views are taken once; they stay
+    valid because optimisers and `load_state_dict` update parameters in place.
+    """
+
+    def __init__(self, stack: DenseStack, batch: int, buffers: "StackRunner | None" = None):
+        self.stack, self.n = stack, stack.n
+        self.W = [layer.weight.detach() for layer in stack.layers]  # [n, in, out]
+        self.WT = [w.transpose(1, 2) for w in self.W]
+        self.b = [layer.bias.detach() for layer in stack.layers]  # [n, 1, out]
+        if buffers is not None:  # share activation buffers with another runner of the same shapes
+            self.acts, self.gin, self.gx = buffers.acts, buffers.gin, buffers.gx
+        else:
+            self.acts = [torch.empty(self.n, batch, layer.out_dim) for layer in stack.layers]
+            self.gin = [torch.empty(self.n, batch, layer.in_dim) for layer in stack.layers]
+            self.gx = torch.empty(batch, stack.in_dim)
+        self.x: torch.Tensor | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Outputs [n, B, out] of the members for a shared input x [B, in] (kept for `backward`)."""
+        self.x = h = x.unsqueeze(0).expand(self.n, -1, -1)
+        last = len(self.W) - 1
+        for i in range(last + 1):
+            out = self.acts[i]
+            _baddbmm(self.b[i], h, self.W[i], out)
+            if i < last:
+                out.clamp_(min=0.0)
+            h = out
+        return h
+
+    def backward(self, g: torch.Tensor, weight_grads: bool = True, input_grad: bool = False,
+                 accumulate: bool = False) -> torch.Tensor | None:
+        """Back-propagate g = dL/d(output) [n, B, out] through the last `forward`.
+
+        weight_grads: write (or, with accumulate, add) dL/dW, dL/db into the parameters' `.grad`.
+        input_grad: also return dL/dx [B, in], summed over members (a reused buffer).
+        """
+        layers = self.stack.layers
+        for i in range(len(layers) - 1, -1, -1):
+            h_in = self.x if i == 0 else self.acts[i - 1]
+            if weight_grads:
+                gW, gb = layers[i].weight.grad, layers[i].bias.grad
+                if accumulate:
+                    gW.baddbmm_(h_in.transpose(1, 2), g)
+                    gb.add_(g.sum(1, keepdim=True))
+                else:
+                    _bmm(h_in.transpose(1, 2), g, gW)
+                    torch.sum(g, 1, keepdim=True, out=gb)
+            if i == 0 and not input_grad:
+                return None
+            gi = self.gin[i]
+            _bmm(g, self.WT[i], gi)
+            if i > 0:  # through the ReLU that produced h_in: zero where it was inactive (in place)
+                torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
+            g = gi
+        if self.n == 1:
+            return g[0]
+        return torch.sum(g, 0, out=self.gx)
+
+    def input_grad_routed(self, which: torch.Tensor, scale: float) -> torch.Tensor:
+        """dL/dx [B, in] for L = scale · Σ_b out[which_b, b, 0] (an output width of 1).
+
+        This is the actor-loss gradient through min_i Q_i: each sample's gradient flows through the
+        one member `which` picks, so each member is back-propagated over its own rows only, which
+        halves the big matmuls against a full `backward` of both twins.
+        """
+        gx, last = self.gx, len(self.W) - 1
+        for k in range(self.n):
+            rows = (which == k).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            g = None
+            for i in range(last, -1, -1):
+                h_in = self.acts[i - 1][k].index_select(0, rows) if i > 0 else None
+                if i == last:  # d(scale·out)/d(h_in) = scale·w_last, the same row for every sample
+                    w = (self.W[i][k][:, 0] * scale).expand(len(rows), -1)
+                    g = torch.where(h_in > 0, w, 0.0) if h_in is not None else w.clone()
+                    continue
+                g = torch.mm(g, self.WT[i][k])
+                if h_in is not None:
+                    torch.ops.aten.threshold_backward.grad_input(g, h_in, 0.0, grad_input=g)
+            gx.index_copy_(0, rows, g)
+        return gx

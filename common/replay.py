@@ -16,6 +16,11 @@ import numpy as np
 SOURCES = ("all", "human", "agent")
 
 
+# The fields a gradient step reads are stored side by side in one float32 row, in this order, so
+# that sampling them is one gather ("packed" below); terminated is stored there as 0.0 / 1.0.
+PACKED_FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
+
+
 def field_specs(obs_dim: int, act_dim: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Per-transition shape and storage dtype of every stored field."""
     return {
@@ -23,7 +28,7 @@ def field_specs(obs_dim: int, act_dim: int) -> dict[str, tuple[tuple[int, ...], 
         "action": ((act_dim,), np.dtype(np.float32)),
         "reward": ((), np.dtype(np.float32)),
         "next_obs": ((obs_dim,), np.dtype(np.float32)),
-        "terminated": ((), np.dtype(np.bool_)),
+        "terminated": ((), np.dtype(np.float32)),  # 0.0 / 1.0, part of the packed row
         "truncated": ((), np.dtype(np.bool_)),
         "human": ((), np.dtype(np.bool_)),
         "policy_version": ((), np.dtype(np.int64)),
@@ -33,6 +38,16 @@ def field_specs(obs_dim: int, act_dim: int) -> dict[str, tuple[tuple[int, ...], 
 
 
 FIELDS = tuple(field_specs(1, 1))
+
+
+def packed_slices(obs_dim: int, act_dim: int) -> dict[str, slice]:
+    """Column slice of each PACKED_FIELDS field within a packed row."""
+    out, start = {}, 0
+    for k in PACKED_FIELDS:
+        width = {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim}.get(k, 1)
+        out[k] = slice(start, start + width)
+        start += width
+    return out
 OPTIONAL_FIELDS = ("actor_id", "seq")
 
 
@@ -44,7 +59,16 @@ class ReplayBuffer:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.capacity, self.obs_dim, self.act_dim = int(capacity), int(obs_dim), int(act_dim)
         self.specs = field_specs(obs_dim, act_dim)
-        self.data = {k: np.zeros((self.capacity, *shape), dtype) for k, (shape, dtype) in self.specs.items()}
+        self.packed_slices = packed_slices(obs_dim, act_dim)
+        width = self.packed_slices["terminated"].stop
+        self.packed = np.zeros((self.capacity, width), np.float32)
+        self.data = {}  # field -> array; the packed fields are column views of self.packed
+        for k, (shape, dtype) in self.specs.items():
+            if k in self.packed_slices:
+                view = self.packed[:, self.packed_slices[k]]
+                self.data[k] = view if shape else view[:, 0]
+            else:
+                self.data[k] = np.zeros((self.capacity, *shape), dtype)
         self.pos = 0  # next slot to write
         self.size = 0
 
@@ -73,6 +97,10 @@ class ReplayBuffer:
         for k in keys:
             np.take(self.data[k], idx, axis=0, out=out[k])
         return out
+
+    def gather_packed(self, idx: np.ndarray, out: np.ndarray) -> None:
+        """Rows `idx` of the packed training fields into `out` [len(idx), width]."""
+        np.take(self.packed, idx, axis=0, out=out)
 
     def state_dict(self) -> dict:
         """Filled rows of every field (copies) plus the ring position; numpy arrays only."""
@@ -154,6 +182,26 @@ class DualReplay:
         self.agent.gather(idx_a, keys, {key: out[key][:k] for key in keys})
         self.human.gather(idx_e, keys, {key: out[key][k:] for key in keys})
         return dict(out)
+
+    def sample_packed(self, batch_size: int, rng: np.random.Generator, source: str, out: np.ndarray) -> None:
+        """Like `sample`, for the packed training fields only, into out [batch_size, width].
+
+        Draws the same indices as `sample` would with the same generator state.
+        """
+        n = self.size(source)
+        if n == 0:
+            raise ValueError(f"cannot sample from empty replay source {source!r}")
+        idx = rng.integers(0, n, size=batch_size)
+        if source == "human":
+            return self.human.gather_packed(idx, out)
+        if source == "agent":
+            return self.agent.gather_packed(idx, out)
+        n_agent = len(self.agent)
+        is_agent = idx < n_agent
+        idx_a, idx_e = idx[is_agent], idx[~is_agent] - n_agent
+        k = len(idx_a)
+        self.agent.gather_packed(idx_a, out[:k])
+        self.human.gather_packed(idx_e, out[k:])
 
     def state_dict(self) -> dict:
         return {"agent": self.agent.state_dict(), "human": self.human.state_dict()}

@@ -130,7 +130,7 @@ def test_update_applies_the_loss_terms(method):
     with torch.no_grad():
         a_next, lp_next = _log_prob(pre.actor, b["next_obs"], eps[1])
         q_next = torch.minimum(*pre.critic_target(b["next_obs"], a_next))
-        y = b["reward"] + gamma * (~b["terminated"]).float() * (q_next - alpha * lp_next)
+        y = b["reward"] + gamma * (1.0 - b["terminated"]) * (q_next - alpha * lp_next)
         q1, q2 = pre.critic(b["obs"], b["action"])
         expected_critic = 0.5 * F.mse_loss(q1, y) + 0.5 * F.mse_loss(q2, y)
         # Actor: pre-update actor against the critic after its own step (learner.critic now).
@@ -161,6 +161,68 @@ def test_update_applies_the_loss_terms(method):
     else:
         assert "loss/imitation" not in m and m["disc_updates"] == 0
     assert m["updates"] == learner.policy_version == 1
+
+
+@pytest.mark.parametrize("method", ["sac", "ia_sac", "gail_sac"])
+def test_hand_written_gradients_match_autograd(method):
+    """The update's hand-written backward passes give autograd's gradients of the same losses."""
+    cfg = LearnerConfig(method=method, **{**SMALL, "disc_min_human": 1})
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(64, 0.0 if method == "sac" else 0.3, seed=5))
+    learner.update(3)  # past the first steps, so Adam state and D are non-trivial
+    pre = Learner(OBS, ACT, cfg)
+    pre.load_state_dict(learner.state_dict())
+    d = _replicate_draws(pre, method)
+    learner.update(1)
+    b, eps, omega = d["all"], d["eps"], cfg.omega
+    alpha = pre.log_alpha.detach().exp()
+
+    def check(loss, params, grads):
+        for p, g, got in zip(params, torch.autograd.grad(loss, params), grads):
+            torch.testing.assert_close(got, g, rtol=1e-4, atol=1e-6)
+
+    # Critic step: pre-update critic, target from the pre-update actor and target critic.
+    with torch.no_grad():
+        a_next, lp_next, _ = pre.actor.sample(b["next_obs"], eps[1])
+        q_next = pre.critic_target(b["next_obs"], a_next).amin(0)
+        y = td_target(b["reward"], b["terminated"], q_next, lp_next, alpha, cfg.gamma)
+    critic_params = list(pre.critic.parameters())
+    check(critic_loss(pre.critic(b["obs"], b["action"]), y), critic_params,
+          [p.grad for p in learner.critic.parameters()])
+    # Actor + temperature: pre-update actor against the updated critic (and updated D).
+    a_pi, lp_pi, _ = pre.actor.sample(b["obs"], eps[0])
+    total = sac_actor_loss(learner.critic(b["obs"], a_pi).amin(0), lp_pi, alpha)
+    total = total + alpha_loss(pre.log_alpha, lp_pi, -ACT)
+    if method == "ia_sac":
+        h = d["human"]
+        total = total + bc_loss(pre.actor.deterministic(h["obs"]), h["action"], omega)
+    if method == "gail_sac":
+        total = total + gail_imitation_loss(learner.disc(b["obs"], a_pi), omega)
+    pi_params = [*pre.actor.parameters(), pre.log_alpha]
+    check(total, pi_params, [*(p.grad for p in learner.actor.parameters()), learner.log_alpha.grad])
+    if method == "gail_sac":
+        h, a = d["disc_h"], d["disc_a"]
+        loss_d = discriminator_loss(pre.disc(h["obs"], h["action"]), pre.disc(a["obs"], a["action"]))
+        check(loss_d, list(pre.disc.parameters()), [p.grad for p in learner.disc.parameters()])
+
+
+def test_direct_fused_adam_step_equals_optimizer_step():
+    from common.learner import _FusedAdamStep
+
+    torch.manual_seed(0)
+    a = [torch.nn.Parameter(torch.randn(5, 3)), torch.nn.Parameter(torch.randn(3))]
+    b = [torch.nn.Parameter(p.detach().clone()) for p in a]
+    opt_a, opt_b = torch.optim.Adam(a, lr=1e-2, fused=True), torch.optim.Adam(b, lr=1e-2, fused=True)
+    fast = _FusedAdamStep(opt_b)
+    for step in range(4):
+        grads = [torch.randn_like(p) for p in a]
+        for p, q, g in zip(a, b, grads):
+            p.grad, q.grad = g.clone(), g.clone()
+        opt_a.step()
+        fast.step()
+    for p, q in zip(a, b):
+        assert torch.equal(p, q)
+    assert opt_a.state_dict()["state"][0]["step"] == opt_b.state_dict()["state"][0]["step"]
 
 
 def test_truncated_does_not_cut_bootstrap_but_terminated_does():

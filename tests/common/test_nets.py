@@ -48,9 +48,9 @@ def test_actor_shapes_deterministic_and_log_std_clamp():
     torch.testing.assert_close(a, torch.tanh(mean))
     assert lp.shape == (7,)
     with torch.no_grad():
-        actor.net[-1].bias[2:] = 100.0  # the log-std half of the output layer
+        actor.net.layers[-1].bias[..., 2:] = 100.0  # the log-std half of the output layer
         assert torch.all(actor(obs)[1] == LOG_STD_MAX)
-        actor.net[-1].bias[2:] = -100.0
+        actor.net.layers[-1].bias[..., 2:] = -100.0
         assert torch.all(actor(obs)[1] == LOG_STD_MIN)
 
 
@@ -63,13 +63,13 @@ def test_twin_critic_is_two_independent_mlps():
     x = torch.cat([obs, act], -1)
     for k in range(2):
         h = x
-        for i, layer in enumerate(critic.layers):
+        for i, layer in enumerate(critic.net.layers):
             h = h @ layer.weight[k] + layer.bias[k, 0]
-            if i < len(critic.layers) - 1:
+            if i < len(critic.net.layers) - 1:
                 h = torch.relu(h)
         torch.testing.assert_close(q[k], h.squeeze(-1))
     # The twins are initialised differently.
-    assert not torch.equal(critic.layers[0].weight[0], critic.layers[0].weight[1])
+    assert not torch.equal(critic.net.layers[0].weight[0], critic.net.layers[0].weight[1])
 
 
 def test_discriminator_logit_shape():
