@@ -5,7 +5,11 @@ batch 256, auto-tuned α) with the same torch thread count. CPU speed on shared 
 2x over seconds, so the timings are interleaved in `rounds` rounds (ours-SAC, ours-GAIL, SB3, ...)
 and each rate is the median over rounds; ratios are taken per round, then the median.
 
-    .venv/bin/python -m common.bench_learner --steps 200 --rounds 5 --threads 1
+Each round runs every learner twice: with denormal flushing on ("ftz", what `LearnerConfig`
+sets by default) and off ("ieee", torch's default). The setting is per process, so SB3 gets the
+same one as ours in each block; SB3 users who do not set it see the "ieee" figure.
+
+    .venv/bin/python -m common.bench_learner --steps 100 --rounds 8 --threads 1
 
 SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
 """
@@ -39,7 +43,8 @@ def _random_transitions(n: int, obs_dim: int, act_dim: int, human_fraction: floa
 
 
 def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int) -> Learner:
-    cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads)
+    cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads,
+                        flush_denormal=False)  # the bench sets it per block
     learner = Learner(obs_dim, act_dim, cfg)
     learner.ingest(_random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0 if method == "sac" else 0.2, 0))
     return learner
@@ -81,8 +86,8 @@ def _rate(fn, steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def bench_learner(steps: int = 200, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
-                  include_sb3: bool = True, rounds: int = 5, warmup: int = 20) -> dict:
+def bench_learner(steps: int = 100, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
+                  include_sb3: bool = True, rounds: int = 8, warmup: int = 20) -> dict:
     """Median gradient steps/s of ours (sac, gail_sac) and SB3 SAC, interleaved over `rounds`."""
     torch.set_num_threads(threads)
     runners = {
@@ -98,29 +103,35 @@ def bench_learner(steps: int = 200, threads: int = 1, obs_dim: int = 10, act_dim
             sb3_reason = f"stable-baselines3 not importable: {exc}"
     else:
         sb3_reason = "include_sb3=False"
-    torch.set_num_threads(threads)  # SB3 construction may not touch it, but make sure
-    for fn in runners.values():
-        fn(warmup)
-    per_round = {k: [] for k in runners}
+    torch.set_num_threads(threads)  # in case constructing SB3 changed it
+    modes = {"ftz": True, "ieee": False}
+    for flush in modes.values():
+        torch.set_flush_denormal(flush)
+        for fn in runners.values():
+            fn(warmup)
+    per_round = {m: {k: [] for k in runners} for m in modes}
     for _ in range(rounds):
-        for k, fn in runners.items():
-            per_round[k].append(_rate(fn, steps))
+        for mode, flush in modes.items():
+            torch.set_flush_denormal(flush)
+            for k, fn in runners.items():
+                per_round[mode][k].append(_rate(fn, steps))
+    torch.set_flush_denormal(False)
 
     result = {
         "config": {"steps": steps, "rounds": rounds, "threads": threads, "obs_dim": obs_dim,
                    "act_dim": act_dim, "hidden": [256, 256], "batch_size": 256,
                    "torch": torch.__version__},
-        "steps_per_s": {k: statistics.median(v) for k, v in per_round.items()},
+        "steps_per_s": {m: {k: statistics.median(v) for k, v in r.items()} for m, r in per_round.items()},
         "per_round": per_round,
         "sb3": None,
     }
     if "sb3_sac" in runners:
         import stable_baselines3
 
-        sb3 = per_round["sb3_sac"]
         result["sb3"] = {"version": stable_baselines3.__version__}
         result["ratio_vs_sb3"] = {
-            k: statistics.median(a / b for a, b in zip(per_round[k], sb3)) for k in ("ours_sac", "ours_gail_sac")
+            m: {k: statistics.median(a / b for a, b in zip(r[k], r["sb3_sac"])) for k in ("ours_sac", "ours_gail_sac")}
+            for m, r in per_round.items()
         }
     else:
         result["sb3_reason"] = sb3_reason
@@ -129,8 +140,8 @@ def bench_learner(steps: int = 200, threads: int = 1, obs_dim: int = 10, act_dim
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=200, help="gradient steps per timed block")
-    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds (median reported)")
+    p.add_argument("--steps", type=int, default=100, help="gradient steps per timed block")
+    p.add_argument("--rounds", type=int, default=8, help="interleaved rounds (median reported)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for all three")
     p.add_argument("--obs-dim", type=int, default=10)
     p.add_argument("--act-dim", type=int, default=3)

@@ -49,6 +49,7 @@ _INT_FIELDS = ("policy_version", "actor_id", "seq")
 _TRAIN_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
 _ACTION_TOLERANCE = 1e-5
 CHECKPOINT_FORMAT = 1
+_RUNTIME_FIELDS = ("torch_threads", "flush_denormal")  # may differ between a checkpoint and its resume
 
 
 @dataclass
@@ -91,6 +92,9 @@ class LearnerConfig:
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it alone"""
+    flush_denormal: bool = True
+    """torch.set_flush_denormal(True) at construction (process-wide): denormal floats (< 1.2e-38)
+    become 0, which avoids CPU slow paths that make a matmul touching them 10-100x slower"""
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -321,6 +325,8 @@ class Learner:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
+        if cfg.flush_denormal:
+            torch.set_flush_denormal(True)
         self.method = cfg.method
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.disc_min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
@@ -361,7 +367,8 @@ class Learner:
         for module in (self.actor, self.critic, self.disc):
             attach_grads(module)
         self.log_alpha.grad = torch.zeros(())
-        self._run_pi = StackRunner(self.actor.net, B)  # actor on s' (target), then on s
+        self._run_pi = StackRunner(self.actor.net, 2 * B)  # actor on [s; s'] in one pass
+        self._obs2 = torch.empty(2 * B, O)
         self._run_q = StackRunner(self.critic.net, B)  # both twins at once
         self._run_qt = StackRunner(self.critic_target.net, B, buffers=self._run_q)
         self._x = torch.empty(B, O + A)  # [obs | action] input of critics and D
@@ -479,8 +486,14 @@ class Learner:
         alpha = self.log_alpha.exp()
         x = self._x
 
+        # The actor on [s; s'] in one pass (its weights do not change before the actor step):
+        # rows :B give ã ~ π(·|s) for the actor loss, rows B: give a' ~ π(·|s') for the target.
+        self._obs2[:B], self._obs2[B:] = obs, next_obs
+        a2, logp2, std2, raw2 = self._policy_forward(self._run_pi, self._obs2, eps.view(2 * B, A))
+        a_pi, logp_pi, std, raw = a2[:B], logp2[:B], std2[:B], raw2[:B]
+        a_next, logp_next = a2[B:], logp2[B:]
+
         # Critic (Eq. 3 / 11): y = r + γ(1 − term)(min_i Q̄_i(s', a') − α log π(a'|s')).
-        a_next, logp_next, _, _ = self._policy_forward(self._run_pi, next_obs, eps[1])
         x[:, :O], x[:, O:] = next_obs, a_next
         q_next = self._run_qt.forward(x).squeeze(2).amin(0)
         y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
@@ -493,7 +506,6 @@ class Learner:
         self._steppers["critic_opt"].step()
 
         # Actor (Eq. 4, 9 or 12) against the updated critic, and the temperature.
-        a_pi, logp_pi, std, raw = self._policy_forward(self._run_pi, obs, eps[0])
         x[:, O:] = a_pi  # x[:, :O] still holds obs
         q_all = self._run_q.forward(x).squeeze(2)  # [2, B]
         q_pi, which = q_all.min(0)
@@ -514,7 +526,7 @@ class Learner:
         g = self._g_pi[0]
         g[:, :A] = du
         g[:, A:] = (du * std * eps[0] - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
-        self._run_pi.backward(self._g_pi)
+        self._run_pi.backward(self._g_pi, rows=slice(0, B))
         if self.method == "ia_sac" and len(self.replay.human) > 0:
             human = self._sample("human")
             pi_e = torch.tanh(self._run_bc.forward(human["obs"])[0, :, :A])
@@ -593,7 +605,7 @@ class Learner:
         }
 
     def load_state_dict(self, state: Mapping) -> None:
-        """Restore `state_dict()`; the config must equal this learner's (torch_threads aside)."""
+        """Restore `state_dict()`; the config must equal this learner's (runtime fields aside)."""
         if state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"unsupported checkpoint format {state.get('format')!r}")
         if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
@@ -601,7 +613,7 @@ class Learner:
                              f"learner dims {(self.obs_dim, self.act_dim)}")
         saved = LearnerConfig(**state["config"])
         diff = [f.name for f in dataclasses.fields(LearnerConfig)
-                if f.name != "torch_threads" and getattr(saved, f.name) != getattr(self.config, f.name)]
+                if f.name not in _RUNTIME_FIELDS and getattr(saved, f.name) != getattr(self.config, f.name)]
         if diff:
             raise ValueError(f"checkpoint config differs from this learner's in {diff}; "
                              "build the learner with Learner.from_state_dict(state)")

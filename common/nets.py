@@ -207,15 +207,18 @@ class StackRunner:
         return h
 
     def backward(self, g: torch.Tensor, weight_grads: bool = True, input_grad: bool = False,
-                 accumulate: bool = False) -> torch.Tensor | None:
+                 accumulate: bool = False, rows: slice | None = None) -> torch.Tensor | None:
         """Back-propagate g = dL/d(output) [n, B, out] through the last `forward`.
 
         weight_grads: write (or, with accumulate, add) dL/dW, dL/db into the parameters' `.grad`.
         input_grad: also return dL/dx [B, in], summed over members (a reused buffer).
+        rows: back-propagate through these batch rows of the forward only (g has that many rows);
+        the loss is taken not to depend on the other rows.
         """
         layers = self.stack.layers
+        sl = slice(None) if rows is None else rows
         for i in range(len(layers) - 1, -1, -1):
-            h_in = self.x if i == 0 else self.acts[i - 1]
+            h_in = (self.x if i == 0 else self.acts[i - 1])[:, sl]
             if weight_grads:
                 gW, gb = layers[i].weight.grad, layers[i].bias.grad
                 if accumulate:
@@ -226,14 +229,14 @@ class StackRunner:
                     torch.sum(g, 1, keepdim=True, out=gb)
             if i == 0 and not input_grad:
                 return None
-            gi = self.gin[i]
+            gi = self.gin[i][:, sl]
             _bmm(g, self.WT[i], gi)
             if i > 0:  # through the ReLU that produced h_in: zero where it was inactive (in place)
                 torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
             g = gi
         if self.n == 1:
             return g[0]
-        return torch.sum(g, 0, out=self.gx)
+        return torch.sum(g, 0, out=self.gx[sl])
 
     def input_grad_routed(self, which: torch.Tensor, scale: float) -> torch.Tensor:
         """dL/dx [B, in] for L = scale · Σ_b out[which_b, b, 0] (an output width of 1).
@@ -252,7 +255,7 @@ class StackRunner:
                 h_in = self.acts[i - 1][k].index_select(0, rows) if i > 0 else None
                 if i == last:  # d(scale·out)/d(h_in) = scale·w_last, the same row for every sample
                     w = (self.W[i][k][:, 0] * scale).expand(len(rows), -1)
-                    g = torch.where(h_in > 0, w, 0.0) if h_in is not None else w.clone()
+                    g = torch.ops.aten.threshold_backward(w, h_in, 0.0) if h_in is not None else w.clone()
                     continue
                 g = torch.mm(g, self.WT[i][k])
                 if h_in is not None:
