@@ -30,11 +30,13 @@ services:
 
   actor-0:
     <<: *proctor-service
-    command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}"]
+    command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
+              "--flow-control"]
 
   actor-1:
     <<: *proctor-service
-    command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}"]
+    command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
+              "--flow-control"]
 
   supervisor:
     <<: *proctor-service

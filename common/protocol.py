@@ -56,6 +56,10 @@ class Keys:
         return f"{self.prefix}/learner/weights"
 
     @property
+    def flow(self) -> str:
+        return f"{self.prefix}/learner/flow"
+
+    @property
     def learner_stats(self) -> str:
         return f"{self.prefix}/learner/stats"
 
@@ -190,6 +194,11 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
     },
     # learner -> anyone
     "learner_stats": {"sent": (_FLOAT, True), "stats": (_MAP, True)},
+    # learner -> actors: how many env steps the learner is ready to take (flow control)
+    "flow": {
+        "sent": (_FLOAT, True), "learner": (_STR, True), "allowed_env_steps": (_INT, True),
+        "ingested_env_steps": (_INT, True), "trained_env_steps": (_INT, True), "done": (_BOOL, True),
+    },
 }
 
 

@@ -176,15 +176,18 @@ def _supervise(procs: dict[str, Service], stopping: threading.Event, cfg: UpConf
             code = learner.proc.returncode
             echo(f"[up] learner exited with {code}")
             evaluator = procs.get("evaluator")
-            if code == 0 and evaluator is not None:
+            if code == 0 and evaluator is not None and evaluator.running():
                 if evaluator.wait(cfg.evaluator_wait_s) is None:
                     echo("[up] evaluator still running; stopping it")
             return 0 if code == 0 else 1
         for name in core:
             p = procs[name]
-            if not p.running() and name != "learner":
-                echo(f"[up] {name} exited with {p.proc.returncode}; stopping the run")
-                return 1
+            if name == "learner" or p.running():
+                continue
+            if name == "evaluator" and p.proc.returncode == 0:
+                continue  # it saw the final policy; the learner is finishing its shutdown
+            echo(f"[up] {name} exited with {p.proc.returncode}; stopping the run")
+            return 1
         if learner is None and all(not p.running() for n, p in procs.items() if n != "router"):
             return 0
         time.sleep(0.2)

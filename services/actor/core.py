@@ -91,6 +91,10 @@ class ActorConfig:
     """at most this many state messages per second in agent mode (human steps always publish)"""
     episode_steps: int | None = None
     """episode length override (None: the task's own)"""
+    flow_control: bool = False
+    """take agent steps only within the learner's flow credit (`flow` messages, docs/protocol.md)"""
+    flow_timeout: float = 2.0
+    """with flow control: seconds without a flow message after which agent steps stop"""
 
     def __post_init__(self):
         if not self.actor_id or "/" in self.actor_id or "*" in self.actor_id or len(self.actor_id) > 128:
@@ -137,6 +141,7 @@ class ActorCore:
         self.act_dim = int(self.env.action_space.shape[0])
         self.rejects = RejectCounter(f"actor.{cfg.actor_id}")
         self.stats: Counter = Counter()  # events that are not errors (accepted, superseded, holds, ...)
+        self.flow_credit, self.flow_used, self.flow_at, self.flow_done = 0, 0, None, False
         self.seed = actor_seed(cfg.seed, cfg.actor_id)
         self.rng = np.random.default_rng(self.seed)
 
@@ -321,8 +326,23 @@ class ActorCore:
 
     # ------------------------------------------------------------------ stepping
 
+    def on_flow(self, msg: dict, now: float) -> None:
+        """The learner's flow credit: agent steps allowed until the next flow message."""
+        self.flow_credit = int(msg["allowed_env_steps"]) - int(msg["ingested_env_steps"])
+        self.flow_done = bool(msg["done"])
+        self.flow_at = now
+        self.flow_used = 0
+
+    def flow_allows(self, now: float) -> bool:
+        """With flow control: is the learner listening, not done, and is there credit left?"""
+        if not self.cfg.flow_control:
+            return True
+        if self.flow_at is None or now - self.flow_at > self.cfg.flow_timeout or self.flow_done:
+            return False
+        return self.flow_used < self.flow_credit
+
     def tick(self, now: float) -> bool:
-        """One env step unless on hold, waiting for a command, or finished; True if it stepped."""
+        """One env step unless on hold, waiting for a command or flow credit, or finished; True if it stepped."""
         if self.finished:
             return False
         self._check_deadline(now)
@@ -336,8 +356,12 @@ class ActorCore:
             self.pending_action = None
             self.armed_at = now
         else:
+            if not self.flow_allows(now):
+                self.stats["flow_waits"] += 1
+                return False
             action, human = self._agent_action(), False
         self._step(action, human, now)
+        self.flow_used += 1
         return True
 
     def _agent_action(self) -> np.ndarray:

@@ -66,6 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", action="store_true", help="publish camera frames on P/actor/{id}/frame")
     parser.add_argument("--frame-every", type=int, default=10, help="env steps between frames (10)")
     parser.add_argument("--state-rate", type=float, default=100.0, help="max state messages/s in agent mode (100)")
+    parser.add_argument("--flow-control", action="store_true",
+                        help="take agent steps only within the learner's flow credit (P/learner/flow)")
     parser.add_argument("--policy-before-weights", action="store_true",
                         help="act with the untrained network until weights arrive (default: random actions)")
 
@@ -76,7 +78,7 @@ def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
         max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames,
         frame_every=args.frame_every, max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
         random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
-        episode_steps=args.episode_steps,
+        episode_steps=args.episode_steps, flow_control=args.flow_control,
     )
     return cfg, TransportConfig.from_env(router=args.router, prefix=args.prefix)
 
@@ -155,6 +157,8 @@ class ActorService:
             session.declare_subscriber(k.control(me), lambda s: self._inbox.put(("control", s.payload.to_bytes())))
             session.declare_subscriber(k.cmd(me), lambda s: self._inbox.put(("cmd", s.payload.to_bytes())))
             weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
+            if cfg.flow_control:
+                session.declare_subscriber(k.flow, lambda s: self._inbox.put(("flow", s.payload.to_bytes())))
             pubs = {
                 "transitions": session.declare_publisher(
                     k.transitions(me), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -260,6 +264,11 @@ class ActorService:
                 core.rejects.reject(reason, str(exc))
                 return
             core.on_cmd(msg, now)
+        elif kind == "flow":
+            try:
+                core.on_flow(decode("flow", payload), now)
+            except ProtocolError as exc:
+                core.rejects.reject("malformed_flow", str(exc))
         elif kind == "weights":  # a reply of the start-up query
             self._load_weights(core, payload)
 

@@ -69,6 +69,8 @@ class LearnerServiceConfig:
     """seconds between checkpoints (one is also written at exit)"""
     learning_starts: int | None = None
     """no updates (and no weights) before the replay holds this many transitions; default the task's"""
+    flow_slack: int = 256
+    """env steps all actors together may run ahead of what the learner has trained on (flow control)"""
     max_update_debt: int | None = None
     """forgive owed updates beyond this many (None: never, every owed update is done)"""
     stats_every: float = 1.0
@@ -284,6 +286,13 @@ class LearnerService:
             return ingested
         paid = math.floor((self.learner.updates + self.skipped_updates) / self.config.utd + 1e-9)
         return min(ingested, max(1, self.learner.config.learning_starts) - 1 + paid)
+
+    def flow_message(self, now: float | None = None) -> dict:
+        """Flow control for actors: how far ahead of the trained steps they may run (`flow_slack`)."""
+        trained = self.trained_env_steps
+        allowed = min(self.config.steps, trained + self.config.flow_slack)
+        return {"sent": wall_clock(), "learner": self.config.id, "allowed_env_steps": int(allowed),
+                "ingested_env_steps": int(self.env_steps), "trained_env_steps": int(trained), "done": bool(self.done)}
 
     def step(self, n: int, now: float | None = None) -> int:
         """Take up to n gradient updates (none before the replay is ready); returns how many."""

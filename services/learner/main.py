@@ -29,6 +29,8 @@ from services.learner.core import CHECKPOINT_NAME, LearnerService, LearnerServic
 log = logging.getLogger("proctor.learner")
 METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
 TASKS = ("active_track", "gauze_retrieve")
+#: seconds between flow messages when nothing changed (actors stop after 2 s without one)
+FLOW_PERIOD = 0.02
 
 
 def _env(name: str, default=None, cast=str):
@@ -49,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learning-starts", type=int, help="transitions before training (default 500 / 1,000)")
     parser.add_argument("--max-update-debt", type=int,
                         help="forgive owed updates beyond this many (default: never; every owed update is done)")
+    parser.add_argument("--flow-slack", type=int, default=256,
+                        help="env steps actors (with --flow-control) may run ahead of the trained steps")
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--hidden", help="hidden widths, e.g. 256,256")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -80,7 +84,7 @@ def config_from_args(args) -> LearnerServiceConfig:
     return LearnerServiceConfig(
         task=args.task, method=args.method, seed=args.seed, steps=args.steps, utd=args.utd,
         weights_every=args.weights_every, checkpoint_every=args.checkpoint_every, stats_every=args.stats_every,
-        learning_starts=args.learning_starts, max_update_debt=args.max_update_debt, run_dir=args.run_dir,
+        learning_starts=args.learning_starts, max_update_debt=args.max_update_debt, flow_slack=args.flow_slack, run_dir=args.run_dir,
         id=args.id, learner=overrides,
     ).resolved()
 
@@ -169,6 +173,16 @@ def run(args, stop: threading.Event | None = None) -> int:
         weights_pub = session.declare_publisher(K.weights, congestion_control=zenoh.CongestionControl.BLOCK,
                                                 reliability=zenoh.Reliability.RELIABLE)
         stats_pub = session.declare_publisher(K.learner_stats, congestion_control=zenoh.CongestionControl.DROP)
+        flow_pub = session.declare_publisher(K.flow, congestion_control=zenoh.CongestionControl.DROP, express=True)
+        last_flow: list = [None, 0.0]
+
+        def publish_flow(now: float) -> None:  # on change, else every FLOW_PERIOD
+            msg = service.flow_message(now)
+            key = (msg["allowed_env_steps"], msg["ingested_env_steps"], msg["done"])
+            if key != last_flow[0] or now - last_flow[1] >= FLOW_PERIOD:
+                flow_pub.put(encode("flow", msg))
+                last_flow[0], last_flow[1] = key, now
+
         queryable = session.declare_queryable(K.weights, on_query)
         sub = session.declare_subscriber(K.transitions("*"), on_sample)
         token = session.liveliness().declare_token(K.alive("learner", cfg.id))  # last: alive means listening
@@ -191,6 +205,7 @@ def run(args, stop: threading.Event | None = None) -> int:
                 if service.learner.ready and service.last_weights_version < 0:
                     broadcast()  # training has started: actors switch from random actions to the policy
                 now = time.monotonic()
+                publish_flow(now)
                 if now >= next_stats:
                     stats_pub.put(encode("learner_stats", service.stats_message(now, queue=len(inbox))))
                     next_stats = now + cfg.stats_every
@@ -203,6 +218,7 @@ def run(args, stop: threading.Event | None = None) -> int:
                 if not owed and not inbox:
                     wake.wait(0.05)
             if finished:
+                publish_flow(time.monotonic())  # done: actors stop taking agent steps
                 if service.last_weights_version != service.learner.policy_version:
                     broadcast()  # the final weights (versions stay strictly increasing: no repeat)
                 print(f"[learner] done: {service.env_steps} env steps, {service.learner.updates} updates", flush=True)
