@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/proctor demo
+	$(BIN)/proctor up --actors 2 --steps 3000
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
