@@ -79,11 +79,24 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_bench_transport(args) -> int:
+    from services.bench import bench_transport
+
+    parts = tuple(args.parts.split(","))
+    result = bench_transport(actors=args.actors, batches=args.batches, batch=args.batch,
+                             weights_broadcasts=args.broadcasts, takeover_trials=args.trials,
+                             deadline=args.deadline, parts=parts)
+    _emit(result, args.json)
+    return 0
+
+
 def _emit(result: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
+            if isinstance(value, dict):
+                value = json.dumps(value)
             print(f"{key:>16}: {value:.6g}" if isinstance(value, float) else f"{key:>16}: {value}")
 
 
@@ -137,6 +150,16 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--policy", choices=("random", "operator"), default="random")
     env.add_argument("--json", action="store_true", help="print one JSON object")
     env.set_defaults(func=cmd_bench_env)
+    tr = bench_sub.add_parser("transport", help="ingest rate, weight broadcast, takeover and hold latency over a real router")
+    tr.add_argument("--actors", type=int, default=2, help="actor sessions (processes) feeding the learner / loading weights")
+    tr.add_argument("--batches", type=int, default=2000, help="transition batches per actor")
+    tr.add_argument("--batch", type=int, default=64, help="transitions per batch (the actor's default 64)")
+    tr.add_argument("--broadcasts", type=int, default=30, help="weight broadcasts (~1 MB each)")
+    tr.add_argument("--trials", type=int, default=30, help="takeovers (each followed by a stall)")
+    tr.add_argument("--deadline", type=float, default=0.1, help="the actor's command deadline (s)")
+    tr.add_argument("--parts", default="ingest,weights,takeover")
+    tr.add_argument("--json", action="store_true")
+    tr.set_defaults(func=cmd_bench_transport)
     return parser
 
 
