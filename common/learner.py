@@ -14,14 +14,24 @@ gail_sac   SAC critic on R (Eq. 11); discriminator D trained with BCE on R_E vs 
 
 One gradient step (`update`) does, in this order:
   1. (gail_sac, when scheduled) `disc_steps` discriminator steps, each on a batch from R_E and one
-     from R_A; scheduled every `disc_every` updates once R_E holds >= `disc_min_human` transitions.
+     from R_A; scheduled every `disc_every` updates once R_E holds >= `disc_min_human` transitions
+     (and R_A is not empty).
   2. critic step on a batch from R: y = r + γ(1 − terminated)(min_i Q̄_i(s', a') − α log π(a'|s')),
      a' ~ π(·|s'); J_Q = Σ_i ½·mean (Q_i(s, a) − y)²; `truncated` does not cut the bootstrap.
-  3. actor step on the same states: mean(α log π(ã|s) − min_i Q_i(s, ã)) with the just-updated
-     critic, plus the method's imitation term (the GAIL term only once D has been trained).
-  4. temperature step: J(log α) = −mean(log α · (log π(ã|s) + H̄)), H̄ = −|A| by default; α in
-     steps 2-3 is the value before this step.
-  5. Polyak averaging of the target critics with rate τ.
+  3. actor and temperature step on the same states: mean(α log π(ã|s) − min_i Q_i(s, ã)) with the
+     just-updated critic, plus the method's imitation term (the GAIL term only once D has been
+     trained, the BC term whenever R_E is not empty), plus J(log α) = −log α · mean(log π(ã|s) + H̄)
+     with H̄ = −|A| by default. α in steps 2-3 is the value before this step; log α shares the
+     actor's Adam (same lr, and Adam is per element, so this equals a separate optimiser).
+  4. Polyak averaging of the target critics with rate τ.
+All batches are drawn uniformly with replacement. IA-SAC's BC batch is a separate R_E batch.
+
+The gradients are not taken by autograd: `common.nets.StackRunner` runs each network's forward and
+backward as explicit matmuls into persistent buffers, and the few non-MLP derivatives (squashed
+Gaussian, min of the twins, losses) are written out below. On a small CPU this is what makes a step
+~2x cheaper than an autograd SAC (no graph, no per-op allocation, no unneeded weight gradients).
+The loss functions below are the definitions; tests check the hand-written gradients against
+autograd on them and on the `nn.Module` networks.
 
 Actions live in the normalised box [-1, 1]^act_dim. Only torch and numpy are imported here; the
 Zenoh service shell converts messages to the dict-of-arrays batches `ingest` takes.
@@ -31,7 +41,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch

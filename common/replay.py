@@ -1,7 +1,8 @@
 """Replay storage: a numpy ring buffer and the agent/human pair R_A, R_E of Algorithm 1.
 
-`ReplayBuffer` stores transitions column-wise in preallocated numpy arrays (one per field in
-`FIELDS`) and overwrites the oldest once full. `DualReplay` holds R_A (agent) and R_E (human):
+`ReplayBuffer` stores transitions in preallocated numpy arrays, one per field in `FIELDS` (the
+fields a gradient step reads are column views of one packed float32 matrix, so a training batch is
+one gather), and overwrites the oldest once full. `DualReplay` holds R_A (agent) and R_E (human):
 `add()` routes each transition to exactly one of them by its `human` flag, and `sample()` draws
 uniformly, with replacement, from R = R_A ∪ R_E ("all"), from R_E ("human") or from R_A ("agent").
 

@@ -455,3 +455,13 @@ def test_sac_learns_pendulum():
 
 PENDULUM_STEPS = 4000
 PENDULUM_BOUND = -600.0
+
+
+def test_bench_learner_smoke():
+    from common.bench_learner import bench_learner
+
+    result = bench_learner(steps=2, rounds=1, warmup=1, include_sb3=False)
+    assert result["sb3"] is None and result["sb3_reason"]
+    for mode in ("ftz", "ieee"):
+        assert result["steps_per_s"][mode]["ours_sac"] > 0
+        assert result["steps_per_s"][mode]["ours_gail_sac"] > 0
