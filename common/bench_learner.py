@@ -44,7 +44,7 @@ def _random_transitions(n: int, obs_dim: int, act_dim: int, human_fraction: floa
 
 def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int) -> Learner:
     cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads,
-                        flush_denormal=False)  # the bench sets it per block
+                        flush_denormal=False)  # the bench sets it per block, for SB3 too
     learner = Learner(obs_dim, act_dim, cfg)
     learner.ingest(_random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0 if method == "sac" else 0.2, 0))
     return learner

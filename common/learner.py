@@ -103,8 +103,9 @@ class LearnerConfig:
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it alone"""
     flush_denormal: bool = True
-    """torch.set_flush_denormal(True) at construction (process-wide): denormal floats (< 1.2e-38)
-    become 0, which avoids CPU slow paths that make a matmul touching them 10-100x slower"""
+    """torch.set_flush_denormal(True) on the thread that calls `update` (and stays set there):
+    denormal floats (< 1.2e-38) become 0, which avoids CPU slow paths that make a matmul touching
+    them 10-100x slower; with torch_threads=1 all of torch's CPU work runs on that thread"""
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -335,8 +336,6 @@ class Learner:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
-        if cfg.flush_denormal:
-            torch.set_flush_denormal(True)
         self.method = cfg.method
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.disc_min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
@@ -438,6 +437,8 @@ class Learner:
         """Take `n` gradient steps (none before `ready`); returns `metrics()` averaged over them."""
         if not self.ready or n < 1:
             return self.metrics()
+        if self.config.flush_denormal:
+            torch.set_flush_denormal(True)  # per thread; cheap to repeat
         logs: dict[str, list[torch.Tensor]] = {}
         for _ in range(n):
             if self._disc_scheduled():
