@@ -9,7 +9,7 @@ Each round runs every learner twice: with denormal flushing on ("ftz", what `Lea
 sets by default) and off ("ieee", torch's default). The setting is per process, so SB3 gets the
 same one as ours in each block; SB3 users who do not set it see the "ieee" figure.
 
-    .venv/bin/python -m common.bench_learner --steps 100 --rounds 8 --threads 1
+    .venv/bin/python -m common.bench_learner --steps 25 --rounds 20 --threads 1
 
 SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
 """
@@ -80,14 +80,22 @@ def _sb3_model(obs_dim: int, act_dim: int):
     return model
 
 
+def _quartiles(values: list[float]) -> list[float]:
+    """[25th, 75th] percentile (how much the per-round ratios spread)."""
+    if len(values) < 2:
+        return [values[0], values[0]]
+    q = statistics.quantiles(values, n=4)
+    return [q[0], q[2]]
+
+
 def _rate(fn, steps: int) -> float:
     t0 = time.perf_counter()
     fn(steps)
     return steps / (time.perf_counter() - t0)
 
 
-def bench_learner(steps: int = 100, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
-                  include_sb3: bool = True, rounds: int = 8, warmup: int = 20) -> dict:
+def bench_learner(steps: int = 25, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
+                  include_sb3: bool = True, rounds: int = 20, warmup: int = 20) -> dict:
     """Median gradient steps/s of ours (sac, gail_sac) and SB3 SAC, interleaved over `rounds`."""
     torch.set_num_threads(threads)
     runners = {
@@ -129,10 +137,10 @@ def bench_learner(steps: int = 100, threads: int = 1, obs_dim: int = 10, act_dim
         import stable_baselines3
 
         result["sb3"] = {"version": stable_baselines3.__version__}
-        result["ratio_vs_sb3"] = {
-            m: {k: statistics.median(a / b for a, b in zip(r[k], r["sb3_sac"])) for k in ("ours_sac", "ours_gail_sac")}
-            for m, r in per_round.items()
-        }
+        ratios = {m: {k: [a / b for a, b in zip(r[k], r["sb3_sac"])] for k in ("ours_sac", "ours_gail_sac")}
+                  for m, r in per_round.items()}
+        result["ratio_vs_sb3"] = {m: {k: statistics.median(v) for k, v in r.items()} for m, r in ratios.items()}
+        result["ratio_vs_sb3_quartiles"] = {m: {k: _quartiles(v) for k, v in r.items()} for m, r in ratios.items()}
     else:
         result["sb3_reason"] = sb3_reason
     return result
@@ -140,8 +148,8 @@ def bench_learner(steps: int = 100, threads: int = 1, obs_dim: int = 10, act_dim
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=100, help="gradient steps per timed block")
-    p.add_argument("--rounds", type=int, default=8, help="interleaved rounds (median reported)")
+    p.add_argument("--steps", type=int, default=25, help="gradient steps per timed block")
+    p.add_argument("--rounds", type=int, default=20, help="interleaved rounds (median reported)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for all three")
     p.add_argument("--obs-dim", type=int, default=10)
     p.add_argument("--act-dim", type=int, default=3)
