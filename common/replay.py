@@ -122,8 +122,7 @@ class ReplayBuffer:
             if data[k].shape != (size, *shape):
                 raise ValueError(f"replay field {k!r}: shape {data[k].shape}, expected {(size, *shape)}")
         for k in self.specs:
-            self.data[k][:size] = data[k]
-            self.data[k][size:] = 0
+            self.data[k][:size] = data[k]  # rows >= size are never read before being written
         self.size, self.pos = size, pos
 
 
