@@ -89,6 +89,15 @@ def _scripted(task: str, noise: float = 0.0, delay: int = 0, seed: int | None = 
 DEVICES = {"scripted": _scripted, "absent": AbsentDevice}
 
 
+def _mtm(task: str, **options) -> Device:
+    from services.teleop.mtm import make_mtm_device  # lazy: mtm.py imports this module; options mtm_*
+
+    return make_mtm_device(task, **options)
+
+
+DEVICES["mtm"] = _mtm
+
+
 def make_device(name: str, task: str, **options) -> Device:
     try:
         factory = DEVICES[name]

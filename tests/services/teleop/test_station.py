@@ -116,7 +116,7 @@ def test_devices():
     assert isinstance(dev, ScriptedDevice) and a.shape == (3,) and np.all(np.abs(a) <= 1)
     assert make_device("absent", "active_track").read({"obs": obs}) is None
     with pytest.raises(ValueError):
-        make_device("mtm", "active_track")
+        make_device("no-such-device", "active_track")
     delayed = ScriptedDevice("active_track", OperatorQuality(delay_steps=1), seed=0)
     first = delayed.read({"obs": obs, "episode": 0})
     moved = obs.copy()
