@@ -56,6 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise", type=float, default=0.0, help="scripted device: action noise std")
     parser.add_argument("--delay", type=int, default=0, help="scripted device: reaction delay in steps")
     parser.add_argument("--seed", type=int, default=None, help="scripted device: noise seed")
+    parser.add_argument("--mtm-arm", default="MTMR", help="mtm device: MTMR or MTML (MTMR)")
+    parser.add_argument("--mtm-layout", default="bridge", choices=("bridge", "rmw"),
+                        help="mtm device: keys of zenoh-bridge-ros2dds or of rmw_zenoh (bridge)")
+    parser.add_argument("--mtm-scale", type=float, default=0.2, help="mtm device: MTM -> tool translation scale (0.2)")
+    parser.add_argument("--mtm-frame", default="display", choices=("display", "base"),
+                        help="mtm device: measured_cp relative to the stereo display or the arm base (display)")
+    parser.add_argument("--mtm-router", default=None, help="mtm device: Zenoh router of the dVRK topics (--router)")
+    parser.add_argument("--mtm-namespace", default="", help="mtm device: ROS namespace in front of the topics")
+    parser.add_argument("--mtm-domain", default=None, help="mtm device, rmw layout: ROS domain id (ROS_DOMAIN_ID, 0)")
     parser.add_argument("--reengage", type=int, default=3,
                         help="times to re-request control after the actor held (3; 0: exit instead)")
     parser.add_argument("--wait", type=float, default=10.0,
@@ -69,6 +78,9 @@ def run(args) -> int:
     station_id = args.station_id or f"station-{os.uname().nodename.split('.')[0]}-{os.getpid()}"
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     options = {"noise": args.noise, "delay": args.delay, "seed": args.seed}
+    if args.device == "mtm":
+        options.update({k: v for k, v in vars(args).items() if k.startswith("mtm_")},
+                       mtm_router=args.mtm_router or tc.router)
     station = Station(station_id, args.actor, args.device, tc, options=options, steps=args.steps,
                       duration=args.duration, reengage=args.reengage, wait=args.wait, reply_timeout=args.reply_timeout)
     print("[attach] config " + json.dumps({"station": station_id, "actor": args.actor, "device": args.device,
