@@ -154,22 +154,6 @@ def attach_grads(module: nn.Module) -> None:
             p.grad = torch.zeros_like(p)
 
 
-def _bmm(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor) -> None:
-    """out = a @ b for [n, ., .] tensors; a plain mm when n == 1 (cheaper than a batch of one)."""
-    if out.shape[0] == 1:
-        torch.mm(a[0], b[0], out=out[0])
-    else:
-        torch.bmm(a, b, out=out)
-
-
-def _baddbmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor, out: torch.Tensor) -> None:
-    """out = bias + a @ b for [n, ., .] tensors (bias [n, 1, out])."""
-    if out.shape[0] == 1:
-        torch.addmm(bias[0, 0], a[0], b[0], out=out[0])
-    else:
-        torch.baddbmm(bias, a, b, out=out)
-
-
 class StackRunner:
     """Forward/backward of all members of a `DenseStack` at a fixed batch size, by hand.
 
@@ -193,14 +177,21 @@ class StackRunner:
             self.gin = [torch.empty(self.n, batch, layer.in_dim) for layer in stack.layers]
             self.gx = torch.empty(batch, stack.in_dim)
         self.x: torch.Tensor | None = None
+        if self.n == 1:  # 2-D views taken once: a single MLP runs as plain mm/addmm
+            self.W1, self.WT1 = [w[0] for w in self.W], [w[0] for w in self.WT]
+            self.b1 = [b[0, 0] for b in self.b]
+            self.acts1, self.gin1 = [a[0] for a in self.acts], [g[0] for g in self.gin]
+            self.x1: torch.Tensor | None = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Outputs [n, B, out] of the members for a shared input x [B, in] (kept for `backward`)."""
+        if self.n == 1:
+            return self._forward1(x)
         self.x = h = x.unsqueeze(0).expand(self.n, -1, -1)
         last = len(self.W) - 1
         for i in range(last + 1):
             out = self.acts[i]
-            _baddbmm(self.b[i], h, self.W[i], out)
+            torch.baddbmm(self.b[i], h, self.W[i], out=out)
             if i < last:
                 out.clamp_(min=0.0)
             h = out
@@ -215,6 +206,8 @@ class StackRunner:
         rows: back-propagate through these batch rows of the forward only (g has that many rows);
         the loss is taken not to depend on the other rows.
         """
+        if self.n == 1:
+            return self._backward1(g[0], weight_grads, input_grad, accumulate, rows)
         layers = self.stack.layers
         sl = slice(None) if rows is None else rows
         for i in range(len(layers) - 1, -1, -1):
@@ -225,18 +218,53 @@ class StackRunner:
                     gW.baddbmm_(h_in.transpose(1, 2), g)
                     gb.add_(g.sum(1, keepdim=True))
                 else:
-                    _bmm(h_in.transpose(1, 2), g, gW)
+                    torch.bmm(h_in.transpose(1, 2), g, out=gW)
                     torch.sum(g, 1, keepdim=True, out=gb)
             if i == 0 and not input_grad:
                 return None
             gi = self.gin[i][:, sl]
-            _bmm(g, self.WT[i], gi)
+            torch.bmm(g, self.WT[i], out=gi)
             if i > 0:  # through the ReLU that produced h_in: zero where it was inactive (in place)
                 torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
             g = gi
         if self.n == 1:
             return g[0]
         return torch.sum(g, 0, out=self.gx[sl])
+
+    def _forward1(self, x: torch.Tensor) -> torch.Tensor:
+        """`forward` of a single member, on 2-D views."""
+        self.x1 = h = x
+        last = len(self.W1) - 1
+        for i in range(last + 1):
+            out = self.acts1[i]
+            torch.addmm(self.b1[i], h, self.W1[i], out=out)
+            if i < last:
+                out.clamp_(min=0.0)
+            h = out
+        return self.acts[-1]
+
+    def _backward1(self, g, weight_grads, input_grad, accumulate, rows):
+        """`backward` of a single member, on 2-D views; g is [B, out]."""
+        layers = self.stack.layers
+        sl = slice(None) if rows is None else rows
+        for i in range(len(layers) - 1, -1, -1):
+            h_in = (self.x1 if i == 0 else self.acts1[i - 1])[sl]
+            if weight_grads:
+                gW, gb = layers[i].weight.grad[0], layers[i].bias.grad[0, 0]
+                if accumulate:
+                    gW.addmm_(h_in.t(), g)
+                    gb.add_(g.sum(0))
+                else:
+                    torch.mm(h_in.t(), g, out=gW)
+                    torch.sum(g, 0, out=gb)
+            if i == 0 and not input_grad:
+                return None
+            gi = self.gin1[i][sl]
+            torch.mm(g, self.WT1[i], out=gi)
+            if i > 0:
+                torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
+            g = gi
+        return g
 
     def input_grad_routed(self, which: torch.Tensor, scale: float) -> torch.Tensor:
         """dL/dx [B, in] for L = scale · Σ_b out[which_b, b, 0] (an output width of 1).
