@@ -4,6 +4,11 @@
 # sets the ${PROCTOR_*} variables from its flags). Variables and their defaults:
 #   PROCTOR_TASK (active_track), PROCTOR_METHOD (gail_sac), PROCTOR_STEPS (10000), PROCTOR_SEED (0),
 #   PROCTOR_BUDGET (500), PROCTOR_RUN_DIR (/runs), PROCTOR_PREFIX (proctor).
+# Security: the router authenticates every service (user/password) and applies an access-control
+# list (only stations command actors, only the supervisor controls them, only the learner publishes
+# weights). Make the credentials first, once: `proctor secure init --dir deploy/secrets` (nothing
+# secret is committed). For a local experiment without it, set
+# PROCTOR_ROUTER_CONFIG=/etc/zenoh/router.json5 (`proctor up --insecure` is the local equivalent).
 x-proctor-env: &proctor-env
   PROCTOR_ROUTER: tcp/zenoh-router:7447
   PROCTOR_PREFIX: ${PROCTOR_PREFIX:-proctor}
@@ -11,45 +16,55 @@ x-proctor-env: &proctor-env
 x-proctor-service: &proctor-service
   image: proctor:latest
   build: .
-  environment: *proctor-env
-  volumes: ["./runs:/runs"]
   depends_on: [zenoh-router]
   restart: on-failure
 
 services:
   zenoh-router:
     image: eclipse/zenoh:1.10.2
-    command: ["-c", "/etc/zenoh/router.json5"]
-    volumes: ["./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro"]
+    command: ["-c", "${PROCTOR_ROUTER_CONFIG:-/etc/zenoh/secrets/router-secure.json5}"]
+    volumes: ["./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro", "./deploy/secrets:/etc/zenoh/secrets:ro"]
     ports: ["7447:7447/tcp"]
 
   learner:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: learner, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/learner.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "learner", "--task", "${PROCTOR_TASK:-active_track}", "--method", "${PROCTOR_METHOD:-gail_sac}",
               "--steps", "${PROCTOR_STEPS:-10000}", "--seed", "${PROCTOR_SEED:-0}", "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/learner"]
 
   actor-0:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
               "--flow-control"]
 
   actor-1:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
               "--flow-control"]
 
   supervisor:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: supervisor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/supervisor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "supervisor", "--task", "${PROCTOR_TASK:-active_track}", "--budget", "${PROCTOR_BUDGET:-500}",
               "--total-steps", "${PROCTOR_STEPS:-10000}", "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/supervisor"]
 
   evaluator:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: evaluator, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/evaluator.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "evaluator", "--task", "${PROCTOR_TASK:-active_track}", "--until-env-steps", "${PROCTOR_STEPS:-10000}",
               "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/evaluator"]
 
   station:
     <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: station, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
+    volumes: ["./runs:/runs", "./deploy/secrets/station.password:/run/secrets/zenoh_password:ro"]
     restart: "no"
     command: ["proctor", "attach", "--actor", "actor-0", "--device", "scripted", "--station-id", "scripted-station",
               "--steps", "100", "--start-delay", "5"]

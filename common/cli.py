@@ -90,6 +90,15 @@ def cmd_bench_transport(args) -> int:
     return 0
 
 
+def cmd_secure_init(args) -> int:
+    from common.security import write_deployment_secrets
+
+    files = write_deployment_secrets(args.dir, prefix=args.prefix, stations=tuple(args.stations.split(",")),
+                                     listen=args.listen, credentials_path_in_router=args.credentials_path)
+    print(json.dumps({"dir": args.dir, "users": sorted(files), "router_config": f"{args.dir}/router-secure.json5"}))
+    return 0
+
+
 def _emit(result: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(result))
@@ -139,6 +148,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
     exp.set_defaults(func=cmd_experiment)
+
+    secure = sub.add_parser("secure", help="credentials and access control for a deployment's router")
+    secure_sub = secure.add_subparsers(dest="secure", required=True)
+    init = secure_sub.add_parser("init", help="fresh passwords per user, credentials.txt and router-secure.json5")
+    init.add_argument("--dir", default="deploy/secrets")
+    init.add_argument("--prefix", default="proctor")
+    init.add_argument("--stations", default="station", help="comma-separated station user names")
+    init.add_argument("--listen", default="tcp/0.0.0.0:7447")
+    init.add_argument("--credentials-path", default="/etc/zenoh/secrets/credentials.txt",
+                      help="where the router sees credentials.txt (compose mounts the dir there)")
+    init.set_defaults(func=cmd_secure_init)
 
     bench = sub.add_parser("bench", help="benchmarks that print JSON")
     bench_sub = bench.add_subparsers(dest="bench", required=True)

@@ -47,6 +47,8 @@ class UpConfig:
     """only these services (default: all)"""
     without: list[str] = field(default_factory=list)
     """leave these services out (e.g. station)"""
+    insecure: bool = False
+    """no authentication or access control on the router (local experiments only)"""
     grace_s: float = 10.0
     evaluator_wait_s: float = 60.0
 
@@ -79,6 +81,15 @@ def load_services(cfg: UpConfig, env: dict) -> dict[str, dict]:
     if cfg.services:
         out = {k: v for k, v in out.items() if k in cfg.services or (k.startswith("actor-") and "actor" in cfg.services)}
     return {k: v for k, v in out.items() if k not in cfg.without}
+
+
+def service_user(name: str) -> str:
+    """The Zenoh user a service of compose.yaml connects as (common/security.py roles)."""
+    if name.startswith("actor-"):
+        return "actor"
+    if name in ("learner", "supervisor", "evaluator", "station"):
+        return name
+    return "watcher"
 
 
 def _python_command(command: list[str]) -> list[str]:
@@ -146,15 +157,33 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     (run_dir / "up.json").write_text(json.dumps(resolved, indent=2) + "\n")
     echo(f"[up] run directory {run_dir}; router {endpoint}; services: {', '.join(services)}")
 
+    router_argv = [sys.executable, "-m", "common.cli", "router", "--listen", endpoint]
+    credentials = {}
+    if not cfg.insecure:
+        from common.security import write_deployment_secrets
+
+        credentials = write_deployment_secrets(run_dir / "secrets", prefix=cfg.prefix, listen=endpoint)
+        router_argv += ["--config", str(run_dir / "secrets" / "router-secure.json5")]
+        echo(f"[up] router requires authentication; attach a station with PROCTOR_ZENOH_USER=station "
+             f"PROCTOR_ZENOH_PASSWORD_FILE={credentials['station']} proctor attach --router {endpoint} --actor actor-1 ...")
+    else:
+        echo("[up] --insecure: the router accepts anyone and applies no access control")
+
     stopping = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stopping.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: dict[str, Service] = {}
     try:
-        procs["router"] = Service("router", [sys.executable, "-m", "common.cli", "router", "--listen", endpoint],
-                                  base_env, run_dir / "logs", echo)
+        procs["router"] = Service("router", router_argv, base_env, run_dir / "logs", echo)
         time.sleep(0.5)
         for name, svc in services.items():
             env = {**base_env, **svc["environment"], "PROCTOR_ROUTER": endpoint, "PROCTOR_PREFIX": cfg.prefix}
+            env.pop("PROCTOR_ZENOH_PASSWORD", None)
+            if credentials:
+                env["PROCTOR_ZENOH_USER"] = service_user(name)
+                env["PROCTOR_ZENOH_PASSWORD_FILE"] = credentials[service_user(name)]
+            else:
+                env.pop("PROCTOR_ZENOH_USER", None)
+                env.pop("PROCTOR_ZENOH_PASSWORD_FILE", None)
             procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo)
         code = _supervise(procs, stopping, cfg, echo)
     finally:
@@ -220,6 +249,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--router", help="endpoint of the embedded router (default: a free loopback port)")
     parser.add_argument("--prefix", default="proctor")
     parser.add_argument("--run-dir")
+    parser.add_argument("--insecure", action="store_true",
+                        help="no authentication or access control on the router (local experiments only)")
     parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
     parser.add_argument("--without", action="append", default=[], help="leave this service out (repeatable)")
 
@@ -227,7 +258,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
                    seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
-                   services=args.only, without=args.without)
+                   services=args.only, without=args.without, insecure=args.insecure)
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
     return run_up(cfg)

@@ -34,3 +34,12 @@ def test_docker_compose_validates_the_file():
     out = subprocess.run(["docker-compose", "-f", str(ROOT / "compose.yaml"), "config"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "eclipse/zenoh" in out.stdout
+
+
+def test_compose_services_authenticate_as_their_role():
+    cfg = UpConfig(compose=str(ROOT / "compose.yaml"), actors=1)
+    services = load_services(cfg, {})
+    for name, user in (("learner", "learner"), ("actor-0", "actor"), ("supervisor", "supervisor"),
+                       ("evaluator", "evaluator"), ("station", "station")):
+        assert services[name]["environment"]["PROCTOR_ZENOH_USER"] == user
+        assert services[name]["environment"]["PROCTOR_ZENOH_PASSWORD_FILE"] == "/run/secrets/zenoh_password"
