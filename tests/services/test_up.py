@@ -1,5 +1,6 @@
 """`proctor up`: the whole system as local processes over a real embedded Zenoh router."""
 import json
+import os
 import subprocess
 import sys
 import time
@@ -21,10 +22,16 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
         [sys.executable, "-m", "common.cli", "up", "--actors", "2", "--steps", "800", "--router", endpoint,
          "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(2.0)
+    password = run_dir / "secrets" / "watcher.password"  # up makes fresh credentials for every run
+    for _ in range(100):
+        if password.exists():
+            break
+        time.sleep(0.1)
+    time.sleep(1.0)
+    env = {**os.environ, "PROCTOR_ZENOH_USER": "watcher", "PROCTOR_ZENOH_PASSWORD_FILE": str(password)}
     watch = subprocess.run(
         [sys.executable, "-m", "common.cli", "watch", "--once", "--json", "--router", endpoint, "--timeout", "240"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300)
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     out, _ = up.communicate(timeout=400)
     assert up.returncode == 0, out[-4000:]
     assert watch.returncode == 0, watch.stdout + watch.stderr
