@@ -99,6 +99,15 @@ def cmd_secure_init(args) -> int:
     return 0
 
 
+def cmd_bench_mtm(args) -> int:
+    from services.teleop.mtm import mtm_latency
+
+    result = {"bench": "mtm", "layouts": {layout: mtm_latency(samples=args.samples, layout=layout)
+                                          for layout in args.layouts.split(",")}}
+    _emit(result, args.json)
+    return 0
+
+
 def _emit(result: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(result))
@@ -180,6 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--parts", default="ingest,weights,takeover")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=cmd_bench_transport)
+    mtm = bench_sub.add_parser("mtm", help="MTM sample (CDR over Zenoh) -> station action latency, loopback")
+    mtm.add_argument("--samples", type=int, default=2000)
+    mtm.add_argument("--layouts", default="bridge,rmw")
+    mtm.add_argument("--json", action="store_true")
+    mtm.set_defaults(func=cmd_bench_mtm)
     return parser
 
 
