@@ -261,8 +261,9 @@ def bench_takeover(endpoint: str, prefix: str, trials: int, deadline: float, log
                     cond.wait(0.01)
             raise TimeoutError("actor state never matched")
 
+        failed = 0
         for trial in range(trials):
-            st = StationCore(f"bench-station", actor)
+            st = StationCore("bench-station", actor)
             with cond:
                 states.clear()
             t0 = time.time()
@@ -271,24 +272,32 @@ def bench_takeover(endpoint: str, prefix: str, trials: int, deadline: float, log
             if not st.on_lease_reply(reply, time.monotonic()):
                 raise RuntimeError(f"takeover refused: {reply['reason']}")
             epoch = st.epoch
-            _, state = wait_state(lambda m: m["mode"] == "human" and m["epoch"] == epoch)
-            msg = st.cmd_message(np.zeros(3, np.float32), state)
-            cmd_pub.put(encode("cmd", msg))
-            t1, _ = wait_state(lambda m: m["epoch"] == epoch and m["info"].get("last_cmd_seq", -1) >= msg["seq"])
-            takeovers.append(t1 - t0)
-            # a few more commands, then silence: how soon does the actor hold?
-            last_sent = time.time()
-            for _ in range(5):
-                _, state = wait_state(lambda m: m["epoch"] == epoch and m["info"].get("last_cmd_seq", -1) >= st.seq - 1)
-                if st.ready(state):
-                    last_msg = st.cmd_message(np.zeros(3, np.float32), state)
+            try:
+                _, state = wait_state(lambda m: m["mode"] == "human" and m["epoch"] == epoch)
+                msg = st.cmd_message(np.zeros(3, np.float32), state)
+                cmd_pub.put(encode("cmd", msg))
+                t1, _ = wait_state(lambda m: m["epoch"] == epoch and (m["info"].get("last_cmd_seq", -1) >= msg["seq"]
+                                                                       or m["mode"] == "hold"))
+                if states[-1][1]["mode"] == "hold" and states[-1][1]["info"].get("last_cmd_seq", -1) < msg["seq"]:
+                    raise TimeoutError("the actor held before the first command arrived")
+                takeovers.append(t1 - t0)
+                # a few more commands, then silence: how soon does the actor hold?
+                last_sent = time.time()
+                for _ in range(5):
+                    _, state = wait_state(lambda m: m["epoch"] == epoch and (
+                        m["info"].get("last_cmd_seq", -1) >= st.seq - 1 or m["mode"] == "hold"))
+                    if state["mode"] == "hold" or not st.ready(state):
+                        break
+                    cmd_pub.put(encode("cmd", st.cmd_message(np.zeros(3, np.float32), state)))
                     last_sent = time.time()
-                    cmd_pub.put(encode("cmd", last_msg))
-            t_hold, _ = wait_state(lambda m: m["mode"] == "hold" and m["epoch"] == epoch, timeout=5.0)
-            holds.append(t_hold - last_sent)
+                t_hold, _ = wait_state(lambda m: m["mode"] == "hold" and m["epoch"] == epoch, timeout=5.0)
+                holds.append(t_hold - last_sent)
+            except TimeoutError:
+                failed += 1
             s.get(K.release, payload=encode("release", st.release_message()), timeout=2.0)
             wait_state(lambda m: m["mode"] == "agent" and m["epoch"] > epoch)
-    return {"trials": trials, **_summary_ms(takeovers)}, {"deadline_ms": 1e3 * deadline, **_summary_ms(holds)}
+    return ({"trials": trials, "failed_trials": failed, **_summary_ms(takeovers)},
+            {"deadline_ms": 1e3 * deadline, **_summary_ms(holds)})
 
 
 def bench_transport(actors: int = 2, batches: int = 2000, batch: int = 64, weights_broadcasts: int = 30,
