@@ -85,8 +85,15 @@ def _scripted(task: str, noise: float = 0.0, delay: int = 0, seed: int | None = 
     return ScriptedDevice(task, OperatorQuality(noise, delay), seed)
 
 
-#: name -> factory(task, **options); options: noise, delay, seed (devices ignore what they do not use)
-DEVICES = {"scripted": _scripted, "absent": AbsentDevice}
+def _joystick(task: str, **options) -> Device:
+    from services.teleop.joystick import make_joystick  # lazy: joystick.py imports this module
+
+    return make_joystick(task, **options)
+
+
+#: name -> factory(task, **options); options: noise, delay, seed, js_path, js_config (devices ignore
+#: what they do not use)
+DEVICES = {"scripted": _scripted, "absent": AbsentDevice, "joystick": _joystick}
 
 
 def _mtm(task: str, **options) -> Device:
