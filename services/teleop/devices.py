@@ -91,9 +91,15 @@ def _joystick(task: str, **options) -> Device:
     return make_joystick(task, **options)
 
 
+def _keyboard(task: str, **options) -> Device:
+    from services.teleop.keyboard import make_keyboard
+
+    return make_keyboard(task, **options)
+
+
 #: name -> factory(task, **options); options: noise, delay, seed, js_path, js_config (devices ignore
 #: what they do not use)
-DEVICES = {"scripted": _scripted, "absent": AbsentDevice, "joystick": _joystick}
+DEVICES = {"scripted": _scripted, "absent": AbsentDevice, "joystick": _joystick, "keyboard": _keyboard}
 
 
 def _mtm(task: str, **options) -> Device:
