@@ -73,6 +73,7 @@ from gymnasium import spaces
 from pybullet_utils import bullet_client
 
 from common.envs.kinematics import PSM_YAW_TO_TIP, euler_xyz, psm_arm
+from common.envs.scene import quiet_stdout
 
 SCALING = 5.0
 #: RCM position in the task frame (real m); RCM frame axes = task axes.
@@ -289,7 +290,8 @@ class GauzeRetrieveEnv(gym.Env):
 
     # --- scene -----------------------------------------------------------------------------------
     def _build(self) -> None:
-        p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with quiet_stdout():
+            p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self._p = p
         p.setGravity(0, 0, -9.81)
         p.setPhysicsEngineParameter(fixedTimeStep=self.time_step, numSolverIterations=SOLVER_ITERATIONS,

@@ -2,7 +2,10 @@
 ActiveTrack scene used to render the ECM camera image."""
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 
 import numpy as np
 import pybullet
@@ -13,9 +16,26 @@ from common.envs.kinematics import PRISMATIC, SerialArm
 ARM_GREY = (0.55, 0.57, 0.6, 1.0)
 
 
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence C-level writes to stdout (pybullet prints "argv[0]=" on connect, which would
+    corrupt JSON printed by `proctor bench … --json`)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def new_client() -> bullet_client.BulletClient:
     """A private pybullet physics server (DIRECT, no GUI), so many envs can share a process."""
-    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    with quiet_stdout():
+        client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
     client.setGravity(0, 0, -9.81)
     return client
 

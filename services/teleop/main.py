@@ -2,7 +2,8 @@
 
     proctor attach --actor ID --device scripted [--station-id S] [--duration SECONDS | --steps N]
                    [--router EP] [--prefix P] [--noise X] [--delay N] [--reengage N] [--wait S]
-                   [--start-delay S]
+                   [--start-delay S] [--js-path P] [--js-config F]
+                   [--view {none,terminal,png}] [--view-png PATH]
 
 1. Waits for the actor's first `state` (to learn its task), builds the device.
 2. Asks `P/supervisor/takeover` for a lease (`takeover` query, `lease_reply` answer), retrying for
@@ -12,6 +13,10 @@
    matters) that `StationCore.ready` accepts, reads the device and, if it gives an action, puts a
    `cmd` (reliable, BLOCK, express). Heartbeats every ttl/4 on `P/supervisor/heartbeat`. Controls of
    the actor are watched to notice a lost lease.
+   With `--view` a thread shows the actor's camera (`P/actor/{id}/frame`, ring channel of 1;
+   the actor publishes frames with `--frames`) and state, on the terminal or in a PNG
+   (services/teleop/view.py). Devices: `scripted`, `absent`, `joystick` (services/teleop/joystick.py),
+   `keyboard` (services/teleop/keyboard.py), ...
 4. Ends after `--steps` commands or `--duration` seconds of control, or on Ctrl-C/SIGTERM: waits
    (up to 0.5 s) for the state showing the last command executed, releases the lease (`release`
    query) and exits 0. A lost lease (preempted, expired) exits 3. If the actor
@@ -34,6 +39,7 @@ from common.protocol import Keys, ProtocolError, decode, encode
 from common.transport import TransportConfig, open_session
 from services.teleop.devices import DEVICES, make_device
 from services.teleop.station import StationCore
+from services.teleop.view import DEFAULT_RATE, VIEWS, StationView, make_renderer
 
 log = logging.getLogger("proctor.teleop")
 
@@ -71,6 +77,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds to wait for the actor's first state and for a supervisor to answer (10)")
     parser.add_argument("--start-delay", type=float, default=0.0, help="seconds to sleep before starting (0)")
     parser.add_argument("--reply-timeout", type=float, default=3.0, help="seconds to wait for the supervisor (3)")
+    parser.add_argument("--js-path", default="/dev/input/js0",
+                        help="joystick device: js_event source, a /dev/input/jsN, a FIFO or a recording (/dev/input/js0)")
+    parser.add_argument("--js-config", default=None,
+                        help="joystick device: JSON file overriding the task's default mapping (services/teleop/joystick.py)")
+    parser.add_argument("--view", default="none", choices=VIEWS,
+                        help="show the actor's camera and state: none, terminal (ANSI colour), png (--view-png) (none)")
+    parser.add_argument("--view-png", default=None,
+                        help="PNG file for --view png, rewritten a few times per second (station_view.png; implies --view png)")
 
 
 def run(args) -> int:
@@ -81,7 +95,11 @@ def run(args) -> int:
     if args.device == "mtm":
         options.update({k: v for k, v in vars(args).items() if k.startswith("mtm_")},
                        mtm_router=args.mtm_router or tc.router)
+    if args.device == "joystick":
+        options.update(js_path=args.js_path, js_config=args.js_config)
+    view = "png" if args.view_png and args.view == "none" else args.view
     station = Station(station_id, args.actor, args.device, tc, options=options, steps=args.steps,
+                      view=view, view_png=args.view_png,
                       duration=args.duration, reengage=args.reengage, wait=args.wait, reply_timeout=args.reply_timeout)
     print("[attach] config " + json.dumps({"station": station_id, "actor": args.actor, "device": args.device,
                                            "steps": args.steps, "duration": args.duration, "router": tc.router,
@@ -114,13 +132,16 @@ class Station:
 
     def __init__(self, station_id: str, actor_id: str, device: str, tc: TransportConfig, *, options=None,
                  steps: int | None = None, duration: float | None = None, reengage: int = 3,
-                 wait: float = 10.0, reply_timeout: float = 3.0, kind: str = "human", device_factory=None):
+                 wait: float = 10.0, reply_timeout: float = 3.0, kind: str = "human", device_factory=None,
+                 view: str = "none", view_png: str | None = None):
         self.core = StationCore(station_id, actor_id, kind)
         self.device_name, self.options = device, dict(options or {})
         self.device_factory = device_factory or (lambda task: make_device(device, task, **self.options))
         self.tc, self.keys = tc, Keys(tc.prefix)
         self.steps, self.duration, self.reengage = steps, duration, reengage
         self.wait, self.reply_timeout = wait, reply_timeout
+        self.view_kind, self.view_png = view, view_png
+        self.view: StationView | None = None
         self.device = None
         self.latest = None  # the latest decoded actor state
         self._read = None  # the state the device last read
@@ -141,6 +162,11 @@ class Station:
         core, k = self.core, self.keys
         actor = core.actor_id
         try:
+            renderer = make_renderer(self.view_kind, self.view_png)
+        except (RuntimeError, OSError, ValueError) as exc:
+            print(f"[attach] view: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+        try:
             session = open_session(self.tc)
         except Exception as exc:
             print(f"[attach] cannot reach the Zenoh router at {self.tc.router}: {exc}", file=sys.stderr)
@@ -154,9 +180,13 @@ class Station:
             self._hb_pub = session.declare_publisher(
                 k.heartbeat, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
             token = session.liveliness().declare_token(k.alive("station", core.station_id))
+            if renderer is not None:
+                self._start_view(session, renderer)
             try:
                 code = self._session_body(session, states)
             finally:
+                if self.view is not None:
+                    self.view.stop()
                 if core.granted:
                     self._release(session)
                 token.undeclare()
@@ -177,7 +207,11 @@ class Station:
             print(f"[attach] no state from actor {core.actor_id} within {self.wait:.0f} s", file=sys.stderr)
             return EXIT_ERROR
         self.latest = first
-        self.device = self.device_factory(first["task"])
+        try:
+            self.device = self.device_factory(first["task"])
+        except (RuntimeError, ValueError, OSError) as exc:  # e.g. the keyboard without a terminal
+            print(f"[attach] device {self.device_name}: {exc}", file=sys.stderr)
+            return EXIT_ERROR
         give_up = time.monotonic() + self.wait
         while not self._take_over(session):
             if core.reason != NO_ANSWER or time.monotonic() >= give_up or self._stop.wait(0.5):
@@ -285,6 +319,32 @@ class Station:
             core.granted = False
 
     # ------------------------------------------------------------------ inputs / outputs
+
+    def _start_view(self, session, renderer) -> None:
+        """The view thread (services/teleop/view.py) on the actor's frames and our latest state."""
+        import zenoh
+
+        frames = session.declare_subscriber(self.keys.frame(self.core.actor_id), zenoh.handlers.RingChannel(1))
+
+        def poll_frame():
+            sample = frames.try_recv()
+            if sample is None:
+                return None
+            try:
+                return decode("frame", sample.payload.to_bytes())
+            except ProtocolError as exc:
+                self.core.rejects.reject("malformed_frame", str(exc))
+                return None
+
+        def status() -> str:
+            core, device = self.core, self.device
+            lease = f"lease epoch {core.epoch}" if core.granted else "no lease"
+            text = f"{core.station_id}: {lease}, {core.cmds_sent} cmds"
+            device_status = getattr(device, "status", None)
+            return f"{text} | {device_status()}" if callable(device_status) else text
+
+        self.view = StationView(renderer, poll_frame, lambda: self.latest, status,
+                                DEFAULT_RATE.get(self.view_kind, 5.0)).start()
 
     def _drain_controls(self, now: float) -> None:
         while True:
