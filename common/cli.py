@@ -99,6 +99,14 @@ def cmd_secure_init(args) -> int:
     return 0
 
 
+def cmd_bench_learner(args) -> int:
+    from common.bench_learner import bench_learner
+
+    result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds)
+    _emit({"bench": "learner", **result}, args.json)
+    return 0
+
+
 def cmd_bench_mtm(args) -> int:
     from services.teleop.mtm import mtm_latency
 
@@ -189,6 +197,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--parts", default="ingest,weights,takeover")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=cmd_bench_transport)
+    lb = bench_sub.add_parser("learner", help="gradient steps/s of our SAC and GAIL-SAC beside stable-baselines3's SAC")
+    lb.add_argument("--steps", type=int, default=25, help="gradient steps per timed block")
+    lb.add_argument("--rounds", type=int, default=20, help="interleaved rounds (median reported)")
+    lb.add_argument("--threads", type=int, default=1, help="torch threads for all of them")
+    lb.add_argument("--obs-dim", type=int, default=10)
+    lb.add_argument("--act-dim", type=int, default=3)
+    lb.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3 (an optional dependency)")
+    lb.add_argument("--json", action="store_true")
+    lb.set_defaults(func=cmd_bench_learner)
     mtm = bench_sub.add_parser("mtm", help="MTM sample (CDR over Zenoh) -> station action latency, loopback")
     mtm.add_argument("--samples", type=int, default=2000)
     mtm.add_argument("--layouts", default="bridge,rmw")
