@@ -48,6 +48,8 @@ EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_LOST = 0, 1, 2, 3
 NO_ANSWER = "no supervisor answered"
 #: sleep of the control loop when there is nothing to do (the state channel is polled)
 POLL = 0.0005
+#: seconds a held actor stays leased to a person's station, waiting for the operator to re-engage
+HOLD_GRACE = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -212,6 +214,13 @@ class Station:
         except (RuntimeError, ValueError, OSError) as exc:  # e.g. the keyboard without a terminal
             print(f"[attach] device {self.device_name}: {exc}", file=sys.stderr)
             return EXIT_ERROR
+        # A person's device (keyboard, joystick, MTM) says whether its operator is engaged: the
+        # station asks for control only then, and when the operator lets go (the actor holds) it
+        # hands the actor back after HOLD_GRACE s unless they re-engage, in which case it takes a
+        # fresh lease at once. Scripted devices are always engaged.
+        gated = hasattr(self.device, "engaged")
+        if gated and not self._wait_engaged(states, None):
+            return EXIT_OK
         give_up = time.monotonic() + self.wait
         while not self._take_over(session):
             if core.reason != NO_ANSWER or time.monotonic() >= give_up or self._stop.wait(0.5):
@@ -231,13 +240,23 @@ class Station:
                 print(f"[attach] lost control: {core.lost_reason}", flush=True)
                 return EXIT_LOST
             if core.held:
-                if reengaged >= self.reengage:
+                if gated:
+                    print("[attach] the actor holds (operator let go); re-engage to take it again", flush=True)
+                    if not self._wait_engaged(states, HOLD_GRACE):
+                        self._release(session)  # hand back to the agent; wait for the operator
+                        print("[attach] released to the agent; waiting for the operator", flush=True)
+                        if not self._wait_engaged(states, end and end - time.monotonic()):
+                            break
+                    else:
+                        self._release(session)
+                elif reengaged >= self.reengage:
                     print("[attach] the actor holds (commands too late); giving up", flush=True)
                     return EXIT_LOST
-                reengaged += 1
-                print(f"[attach] the actor holds (commands too late); re-engaging ({reengaged}/{self.reengage})",
-                      flush=True)
-                self._release(session)
+                else:
+                    reengaged += 1
+                    print(f"[attach] the actor holds (commands too late); re-engaging ({reengaged}/{self.reengage})",
+                          flush=True)
+                    self._release(session)
                 if not self._take_over(session):
                     print(f"[attach] refused: {core.reason}", flush=True)
                     return EXIT_REFUSED
@@ -254,6 +273,23 @@ class Station:
                 time.sleep(POLL)
         self._settle(states)
         return EXIT_OK
+
+    def _wait_engaged(self, states, timeout: float | None) -> bool:
+        """Wait (heartbeating any lease held) until the operator engages; False on timeout or stop."""
+        if self.device.engaged:
+            return True
+        print("[attach] waiting for the operator to engage the device", flush=True)
+        give_up = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        while not self._stop.is_set() and (give_up is None or time.monotonic() < give_up):
+            now = time.monotonic()
+            self._drain_controls(now)
+            self._poll_state(states)
+            if self.core.granted and not self.core.lost and self.core.heartbeat_due(now):
+                self._hb_pub.put(encode("heartbeat", self.core.heartbeat_message(now)))
+            if self.device.engaged:
+                return True
+            time.sleep(POLL)
+        return False
 
     def _settle(self, states, timeout: float = 0.5) -> None:
         """Before releasing, let the actor execute our last command (one command = one step: a

@@ -620,6 +620,11 @@ class MTMDevice(Device):
     def reset(self) -> None:
         self.mapper.reset()
 
+    @property
+    def engaged(self) -> bool:
+        """The operator is present (console presence pedal / head sensor)."""
+        return bool(self.mapper.snapshot()["present"])
+
     def status(self) -> str:
         """One line for the station's view."""
         m = self.mapper.snapshot()

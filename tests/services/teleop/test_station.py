@@ -286,3 +286,40 @@ def test_takeover_retried_until_a_supervisor_answers(router, session, make_super
         make_supervisor()
         thread.join(20)
         assert result["rc"] == EXIT_OK and st.core.cmds_sent == 5
+
+
+class PersonDevice(Device):
+    """A person's device (it has `engaged`): the test engages and lets go like an operator would."""
+
+    def __init__(self, task):
+        self.inner, self.engaged = ScriptedDevice(task, seed=0), False
+
+    def reset(self):
+        self.inner.reset()
+
+    def read(self, state):
+        return self.inner.read(state) if self.engaged else None
+
+
+def test_a_person_s_station_waits_for_the_operator_and_hands_back_after_letting_go(
+        router, session, supervisor, actor_factory):
+    states = States(session)
+    with actor_factory(deadline=0.2, step_rate_hz=200):
+        states.wait_for(lambda s: s["env_steps"] > 0, what="actor running")
+        devices = []
+        st = station(router, duration=30.0, reengage=0,
+                     device_factory=lambda task: devices.append(PersonDevice(task)) or devices[-1])
+        thread, result = in_thread(st.run)
+        time.sleep(1.0)
+        assert supervisor.events == []  # not engaged: no takeover, the agent keeps going
+        devices[0].engaged = True
+        states.wait_for(lambda s: s["mode"] == "human" and s["info"]["human_steps"] > 10, what="person driving")
+        devices[0].engaged = False  # lets go: the actor holds, then is handed back to the agent
+        states.wait_for(lambda s: s["mode"] == "hold", what="hold after letting go")
+        s = states.wait_for(lambda s: s["mode"] == "agent" and s["epoch"] == 2, timeout=10, what="handed back")
+        devices[0].engaged = True  # engages again: a fresh lease
+        states.wait_for(lambda s: s["mode"] == "human" and s["epoch"] == 3, what="second lease")
+        st.stop()
+        thread.join(10)
+        assert result["rc"] == EXIT_OK
+        assert [e[0] for e in supervisor.events][:3] == ["grant", "released", "grant"]
