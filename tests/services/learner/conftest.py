@@ -1,35 +1,5 @@
-"""Fixtures of the learner tests: a real Zenoh router on loopback and client sessions of it."""
+"""Learner tests import their helpers module from this folder (fixtures: tests/services/conftest.py)."""
 import sys
 from pathlib import Path
 
-import pytest
-
-from common.transport import TransportConfig, free_tcp_endpoint, open_session, router_config
-
 sys.path.insert(0, str(Path(__file__).parent))  # for learner_test_helpers
-
-
-@pytest.fixture
-def router():
-    """An embedded Zenoh router on a free loopback port; yields its endpoint."""
-    import zenoh
-
-    endpoint = free_tcp_endpoint()
-    with zenoh.open(router_config(endpoint)):
-        yield endpoint
-
-
-@pytest.fixture
-def client(router):
-    """A factory of client sessions of the test router (endpoint: `client.router`), closed at the end."""
-    sessions = []
-
-    def open_client():
-        s = open_session(TransportConfig(router=router))
-        sessions.append(s)
-        return s
-
-    open_client.router = router
-    yield open_client
-    for s in sessions:
-        s.close()

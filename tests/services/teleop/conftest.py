@@ -13,26 +13,11 @@ from collections import Counter
 import pytest
 
 from common.protocol import Keys, decode, encode
-from common.transport import TransportConfig, free_tcp_endpoint, open_session, router_config
+from common.transport import TransportConfig
 from services.actor.core import ActorConfig
 from services.actor.main import ActorService
 
 K = Keys()
-
-
-@pytest.fixture
-def router():
-    import zenoh
-
-    ep = free_tcp_endpoint()
-    with zenoh.open(router_config(ep)):
-        yield ep
-
-
-@pytest.fixture
-def session(router):
-    with open_session(TransportConfig(router=router)) as s:
-        yield s
 
 
 class FakeSupervisor:

@@ -1,4 +1,4 @@
-"""Fixtures of the evaluator and watch tests: a real Zenoh router on loopback and client sessions of it."""
+"""Fixtures shared by every service test: a real Zenoh router on loopback and client sessions of it."""
 import pytest
 
 from common.transport import TransportConfig, free_tcp_endpoint, open_session, router_config
@@ -6,12 +6,19 @@ from common.transport import TransportConfig, free_tcp_endpoint, open_session, r
 
 @pytest.fixture
 def router():
-    """An embedded Zenoh router on a free loopback port; yields its endpoint."""
+    """An embedded Zenoh router on a free loopback port (multicast off); yields its endpoint."""
     import zenoh
 
     endpoint = free_tcp_endpoint()
     with zenoh.open(router_config(endpoint)):
         yield endpoint
+
+
+@pytest.fixture
+def session(router):
+    """One client session of the test router (the test's own: fake supervisor, station, learner)."""
+    with open_session(TransportConfig(router=router)) as s:
+        yield s
 
 
 @pytest.fixture
