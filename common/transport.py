@@ -6,9 +6,11 @@ does not work in containers, and ACLs only see routed traffic). Open sessions on
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import signal
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
@@ -107,6 +109,23 @@ class RejectCounter:
     def snapshot(self) -> dict:
         with self._lock:
             return dict(self.counts)
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop):
+    """Call `stop()` on SIGINT/SIGTERM while inside the block (only from the main thread, where
+    Python delivers signals; services run in test threads too); the old handlers come back after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in previous:
+        signal.signal(s, lambda signum, frame: stop())
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def free_tcp_endpoint() -> str:

@@ -28,13 +28,12 @@ import logging
 import math
 import os
 import queue
-import signal
 import sys
 import threading
 import time
 
 from common.protocol import Keys, ProtocolError, decode, encode
-from common.transport import TransportConfig, open_session
+from common.transport import TransportConfig, open_session, stop_on_signals
 from services.actor.core import ActorConfig, ActorCore
 
 log = logging.getLogger("proctor.actor")
@@ -93,25 +92,9 @@ def run(args) -> int:
     print("[actor] config " + json.dumps({"actor": dataclasses.asdict(cfg),
                                           "transport": {"router": tc.router, "prefix": tc.prefix}}), flush=True)
     service = ActorService(cfg, tc)
-    restore = _install_signal_handlers(service.stop)
-    try:
+    with stop_on_signals(service.stop):
         return service.run()
-    finally:
-        restore()
 
-
-def _install_signal_handlers(stop) -> callable:
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in previous:
-        signal.signal(s, lambda signum, frame: stop())
-
-    def restore():
-        for s, h in previous.items():
-            signal.signal(s, h)
-
-    return restore
 
 
 class ActorService:

@@ -30,13 +30,12 @@ import json
 import logging
 import os
 import queue
-import signal
 import sys
 import threading
 import time
 
 from common.protocol import Keys, ProtocolError, decode, encode
-from common.transport import TransportConfig, open_session
+from common.transport import TransportConfig, open_session, stop_on_signals
 from services.teleop.devices import DEVICES, make_device
 from services.teleop.station import StationCore
 from services.teleop.view import DEFAULT_RATE, VIEWS, StationView, make_renderer
@@ -106,27 +105,11 @@ def run(args) -> int:
     print("[attach] config " + json.dumps({"station": station_id, "actor": args.actor, "device": args.device,
                                            "steps": args.steps, "duration": args.duration, "router": tc.router,
                                            "prefix": tc.prefix, **options}), flush=True)
-    restore = _install_signal_handlers(station.stop)
-    try:
+    with stop_on_signals(station.stop):
         if args.start_delay > 0 and station.stopped.wait(args.start_delay):
             return EXIT_OK
         return station.run()
-    finally:
-        restore()
 
-
-def _install_signal_handlers(stop):
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in previous:
-        signal.signal(s, lambda signum, frame: stop())
-
-    def restore():
-        for s, h in previous.items():
-            signal.signal(s, h)
-
-    return restore
 
 
 class Station:
