@@ -12,7 +12,6 @@ invocation the finished cells are aggregated into a CSV, a markdown table and th
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import multiprocessing
 import os

@@ -138,7 +138,7 @@ def bench_ingest(endpoint: str, prefix: str, actors: int, batches: int, batch: i
             p.join(timeout=30)
         sub.undeclare()
         learner.wait(timeout=60)
-    log = (log_dir / f"0-learner.log").read_text()
+    log = (log_dir / "0-learner.log").read_text()
     stats = json.loads(log.split("[learner] stats ", 1)[1].splitlines()[0]) if "[learner] stats " in log else {}
     ingested = stats.get("env_steps", flows[-1][1]["ingested_env_steps"] if flows else 0)
     elapsed = (done - min(starts)) if done else float("nan")

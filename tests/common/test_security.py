@@ -1,6 +1,4 @@
 """Authentication and access control on a real Zenoh router (loopback): who may connect and command."""
-import json
-import threading
 import time
 
 import pytest
