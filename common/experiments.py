@@ -108,6 +108,17 @@ def run_experiment(name: str, profile_name: str = "full", results: str = "result
     return {"experiment": name, "profile": profile_name, "ran": len(todo), "finished_now": finished, **table}
 
 
+#: What "learned the task" means for the speed column: ActiveTrack evaluation return (200-step
+#: episodes; the scripted operator scores ~194), GauzeRetrieve success rate.
+THRESHOLDS = {"active_track": ("return_mean", 160.0), "gauze_retrieve": ("success_rate", 0.9)}
+
+
+def steps_to_threshold(task: str, rows: list[dict]) -> float:
+    """Env steps of the first evaluation at or above the task's threshold (NaN if never)."""
+    key, value = THRESHOLDS[task]
+    return next((float(r["env_steps"]) for r in rows if r[key] >= value), float("nan"))
+
+
 def load_cells(out_dir: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
 
@@ -120,12 +131,14 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     out_dir = Path(results) / name / profile_name
     records = load_cells(out_dir)
     expected = len(cells(profile))
+    for r in records:
+        r["summary"]["steps_to_threshold"] = steps_to_threshold(profile.task, r["rows"])
     rows = [r["summary"] for r in records]
     if rows:
         with (out_dir / "cells.csv").open("w", newline="") as f:
             fields = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return",
                       "best_success_rate", "camera_losses_after_half", "train_camera_losses", "interventions",
-                      "demo_steps", "env_steps_per_s"]
+                      "demo_steps", "steps_to_threshold", "env_steps_per_s"]
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
@@ -134,10 +147,11 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
         groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
     lines = [f"# {name} ({profile_name}): {len(records)} of {expected} cells finished", "",
              f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
-             f"over {profile.eval_episodes} episodes. Mean ± std over seeds.", "",
+             f"over {profile.eval_episodes} episodes. Mean ± std over seeds. Steps to threshold: first "
+             f"evaluation with {THRESHOLDS[profile.task][0]} ≥ {THRESHOLDS[profile.task][1]} (nan: never).", "",
              "| method | budget | seeds | final return | best return | camera losses after half | "
-             "train camera losses | best success rate |",
-             "|---|---|---|---|---|---|---|---|"]
+             "train camera losses | best success rate | steps to threshold |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for method in METHODS:
         for (m, budget), recs in sorted(groups.items()):
             if m != method:
@@ -149,7 +163,8 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                 return f"{v.mean():.2f} ± {v.std():.2f}"
 
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
-                         f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} |")
+                         f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
+                         f"{ms('steps_to_threshold')} |")
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records and profile.task == "active_track":
         curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}
