@@ -94,7 +94,8 @@ def cmd_secure_init(args) -> int:
     from common.security import write_deployment_secrets
 
     files = write_deployment_secrets(args.dir, prefix=args.prefix, stations=tuple(args.stations.split(",")),
-                                     listen=args.listen, credentials_path_in_router=args.credentials_path)
+                                     listen=args.listen, credentials_path_in_router=args.credentials_path,
+                                     tls_hosts=tuple(args.tls_hosts.split(",")) if args.tls_hosts else None)
     print(json.dumps({"dir": args.dir, "users": sorted(files), "router_config": f"{args.dir}/router-secure.json5"}))
     return 0
 
@@ -175,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--listen", default="tcp/0.0.0.0:7447")
     init.add_argument("--credentials-path", default="/etc/zenoh/secrets/credentials.txt",
                       help="where the router sees credentials.txt (compose mounts the dir there)")
+    init.add_argument("--tls-hosts", help="comma-separated router host names: make a CA and a router certificate "
+                                         "(then --listen must be a tls/ endpoint)")
     init.set_defaults(func=cmd_secure_init)
 
     bench = sub.add_parser("bench", help="benchmarks that print JSON")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import subprocess
 from pathlib import Path
 
 #: user names of the roles; stations are listed separately (any number of them)
@@ -82,12 +83,37 @@ def router_secure_config(listen: str, credentials_file: str, router_password: st
     return conf
 
 
+def write_tls_files(directory, hosts=("localhost",)) -> dict:
+    """A private CA (ca.pem) and a router certificate for `hosts` signed by it, with openssl.
+
+    Clients trust ca.pem (`PROCTOR_ZENOH_TLS_CA`); the router serves router-cert.pem/router-key.pem.
+    Endpoints must then name one of `hosts` (e.g. tls/localhost:7447): names are verified.
+    """
+    d = Path(directory)
+    run = lambda *argv: subprocess.run(["openssl", *argv], check=True, capture_output=True)  # noqa: E731
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(d / "ca-key.pem"), "-out", str(d / "ca.pem"),
+        "-days", "825", "-subj", "/CN=proctor-deployment-ca")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", str(d / "router-key.pem"), "-out", str(d / "router.csr"),
+        "-subj", f"/CN={hosts[0]}")
+    sans = ",".join(f"IP:{h}" if h.replace(".", "").isdigit() else f"DNS:{h}" for h in hosts)
+    (d / "router-ext.cnf").write_text(f"subjectAltName={sans}\nbasicConstraints=CA:FALSE\n"
+                                      "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n")
+    run("x509", "-req", "-in", str(d / "router.csr"), "-CA", str(d / "ca.pem"), "-CAkey", str(d / "ca-key.pem"),
+        "-CAcreateserial", "-out", str(d / "router-cert.pem"), "-days", "825", "-extfile", str(d / "router-ext.cnf"))
+    for name in ("ca-key.pem", "router-key.pem"):
+        os.chmod(d / name, 0o600)
+    return {"ca": str(d / "ca.pem"), "certificate": str(d / "router-cert.pem"), "private_key": str(d / "router-key.pem")}
+
+
 def write_deployment_secrets(directory, prefix: str = "proctor", stations=DEFAULT_STATIONS,
-                             listen: str = "tcp/0.0.0.0:7447", credentials_path_in_router: str | None = None) -> dict:
+                             listen: str = "tcp/0.0.0.0:7447", credentials_path_in_router: str | None = None,
+                             tls_hosts=None) -> dict:
     """Fresh random passwords for every user, the router dictionary and its config, in `directory`.
 
-    Returns {user: password_file}. `credentials_path_in_router` is where the router will see
-    credentials.txt (e.g. inside a container); default: the file written here.
+    Returns {user: password_file} (and "tls_ca" when `tls_hosts` is given: then the router listens
+    with TLS on `listen`, which must be a tls/ endpoint naming one of the hosts).
+    `credentials_path_in_router` is where the router will see credentials.txt (e.g. inside a
+    container); default: the file written here.
     """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
@@ -101,8 +127,11 @@ def write_deployment_secrets(directory, prefix: str = "proctor", stations=DEFAUL
         files[user] = str(path)
     credentials = d / "credentials.txt"
     _write_private(credentials, "".join(f"{u}:{p}\n" for u, p in passwords.items() if u != "router"))
+    tls = write_tls_files(d, tuple(tls_hosts)) if tls_hosts else {}
     conf = router_secure_config(listen, credentials_path_in_router or str(credentials), passwords["router"], prefix,
-                                stations)
+                                stations, tls.get("certificate"), tls.get("private_key"))
+    if tls:
+        files["tls_ca"] = tls["ca"]
     _write_private(d / "router-secure.json5", json.dumps(conf, indent=2) + "\n")
     return files
 

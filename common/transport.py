@@ -22,7 +22,7 @@ log = logging.getLogger("proctor.transport")
 @dataclass
 class TransportConfig:
     """How a service reaches Zenoh. Environment: PROCTOR_ROUTER, PROCTOR_PREFIX, PROCTOR_ZENOH_USER,
-    PROCTOR_ZENOH_PASSWORD (or PROCTOR_ZENOH_PASSWORD_FILE)."""
+    PROCTOR_ZENOH_PASSWORD (or PROCTOR_ZENOH_PASSWORD_FILE), PROCTOR_ZENOH_TLS_CA."""
 
     router: str = DEFAULT_ENDPOINT
     """endpoint of the Zenoh router, e.g. tcp/127.0.0.1:7447"""
@@ -30,6 +30,8 @@ class TransportConfig:
     """key-expression prefix of this deployment"""
     user: str | None = None
     password: str | None = field(default=None, repr=False)
+    tls_root_ca: str | None = None
+    """CA certificate that signed the router's (for tls/ endpoints)"""
     mode: str = "client"
     connect_timeout_ms: int = 10_000
     """how long `open` waits for the router (-1: forever)"""
@@ -42,7 +44,7 @@ class TransportConfig:
             with open(env["PROCTOR_ZENOH_PASSWORD_FILE"]) as f:
                 password = f.read().strip()
         base = cls(router=env.get("PROCTOR_ROUTER", DEFAULT_ENDPOINT), prefix=env.get("PROCTOR_PREFIX", "proctor"),
-                   user=env.get("PROCTOR_ZENOH_USER"), password=password)
+                   user=env.get("PROCTOR_ZENOH_USER"), password=password, tls_root_ca=env.get("PROCTOR_ZENOH_TLS_CA"))
         for k, v in overrides.items():
             if v is not None:
                 setattr(base, k, v)
@@ -62,6 +64,8 @@ def zenoh_config(tc: TransportConfig):
     conf.insert_json5("connect/timeout_ms", json.dumps(tc.connect_timeout_ms))
     if tc.user:
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": tc.user, "password": tc.password or ""}))
+    if tc.tls_root_ca:
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(tc.tls_root_ca))
     return conf
 
 

@@ -47,6 +47,8 @@ class UpConfig:
     """only these services (default: all)"""
     without: list[str] = field(default_factory=list)
     """leave these services out (e.g. station)"""
+    tls: bool = False
+    """the router listens with TLS (a per-run CA; services trust it via PROCTOR_ZENOH_TLS_CA)"""
     insecure: bool = False
     """no authentication or access control on the router (local experiments only)"""
     grace_s: float = 10.0
@@ -141,7 +143,11 @@ class Service:
 def run_up(cfg: UpConfig, echo=print) -> int:
     from common.transport import free_tcp_endpoint
 
+    if cfg.tls and cfg.insecure:
+        raise SystemExit("--tls needs authentication; drop --insecure")
     endpoint = cfg.router or free_tcp_endpoint()
+    if cfg.tls and not endpoint.startswith("tls/"):
+        endpoint = "tls/localhost:" + endpoint.rsplit(":", 1)[1]  # certificate names are verified
     run_dir = Path(cfg.run_dir or f"runs/up-{cfg.task}-{cfg.method}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     variables = {
@@ -162,10 +168,13 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     if not cfg.insecure:
         from common.security import write_deployment_secrets
 
-        credentials = write_deployment_secrets(run_dir / "secrets", prefix=cfg.prefix, listen=endpoint)
+        credentials = write_deployment_secrets(run_dir / "secrets", prefix=cfg.prefix, listen=endpoint,
+                                               tls_hosts=("localhost", "127.0.0.1") if cfg.tls else None)
         router_argv += ["--config", str(run_dir / "secrets" / "router-secure.json5")]
+        tls_env = f"PROCTOR_ZENOH_TLS_CA={credentials['tls_ca']} " if "tls_ca" in credentials else ""
         echo(f"[up] router requires authentication; attach a station with PROCTOR_ZENOH_USER=station "
-             f"PROCTOR_ZENOH_PASSWORD_FILE={credentials['station']} proctor attach --router {endpoint} --actor actor-1 ...")
+             f"PROCTOR_ZENOH_PASSWORD_FILE={credentials['station']} {tls_env}proctor attach --router {endpoint} "
+             "--actor actor-1 ...")
     else:
         echo("[up] --insecure: the router accepts anyone and applies no access control")
 
@@ -181,9 +190,12 @@ def run_up(cfg: UpConfig, echo=print) -> int:
             if credentials:
                 env["PROCTOR_ZENOH_USER"] = service_user(name)
                 env["PROCTOR_ZENOH_PASSWORD_FILE"] = credentials[service_user(name)]
+                if "tls_ca" in credentials:
+                    env["PROCTOR_ZENOH_TLS_CA"] = credentials["tls_ca"]
             else:
                 env.pop("PROCTOR_ZENOH_USER", None)
                 env.pop("PROCTOR_ZENOH_PASSWORD_FILE", None)
+                env.pop("PROCTOR_ZENOH_TLS_CA", None)
             procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo)
         code = _supervise(procs, stopping, cfg, echo)
     finally:
@@ -249,6 +261,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--router", help="endpoint of the embedded router (default: a free loopback port)")
     parser.add_argument("--prefix", default="proctor")
     parser.add_argument("--run-dir")
+    parser.add_argument("--tls", action="store_true", help="TLS between services and the router (per-run CA)")
     parser.add_argument("--insecure", action="store_true",
                         help="no authentication or access control on the router (local experiments only)")
     parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
@@ -258,7 +271,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
                    seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
-                   services=args.only, without=args.without, insecure=args.insecure)
+                   services=args.only, without=args.without, insecure=args.insecure, tls=args.tls)
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
     return run_up(cfg)

@@ -92,3 +92,24 @@ def test_only_the_learner_publishes_weights(secure_router):
         station.put(K.weights, b"forged")
         time.sleep(1.0)
         assert weights == [b"real"]
+
+
+def test_tls_router_needs_the_deployment_ca_and_credentials(tmp_path):
+    port = free_tcp_endpoint().rsplit(":", 1)[1]
+    endpoint = f"tls/localhost:{port}"
+    files = write_deployment_secrets(tmp_path / "secrets", listen=endpoint, tls_hosts=("localhost", "127.0.0.1"))
+    router = zenoh.open(build_config(endpoint, str(tmp_path / "secrets" / "router-secure.json5")))
+    try:
+        password = open(files["actor"]).read().strip()
+        with open_session(TransportConfig(router=endpoint, user="actor", password=password,
+                                          tls_root_ca=files["tls_ca"], connect_timeout_ms=3000)):
+            pass
+        with pytest.raises(Exception):  # the CA is not trusted without the deployment's ca.pem
+            open_session(TransportConfig(router=endpoint, user="actor", password=password, connect_timeout_ms=2000))
+        with pytest.raises(Exception):  # TLS but no credentials
+            open_session(TransportConfig(router=endpoint, tls_root_ca=files["tls_ca"], connect_timeout_ms=2000))
+        with pytest.raises(Exception):  # plain TCP to a TLS listener
+            open_session(TransportConfig(router=f"tcp/127.0.0.1:{port}", user="actor", password=password,
+                                         connect_timeout_ms=2000))
+    finally:
+        router.close()
