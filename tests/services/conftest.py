@@ -1,7 +1,13 @@
-"""Fixtures shared by every service test: a real Zenoh router on loopback and client sessions of it."""
+"""Fixtures shared by every service test: a real Zenoh router on loopback, client sessions of it, and
+an actor service running in a thread."""
+import contextlib
+import threading
+
 import pytest
 
 from common.transport import TransportConfig, free_tcp_endpoint, open_session, router_config
+from services.actor.core import ActorConfig
+from services.actor.main import ActorService
 
 
 @pytest.fixture
@@ -35,3 +41,27 @@ def client(router):
     yield open_client
     for s in sessions:
         s.close()
+
+
+@contextlib.contextmanager
+def running_actor(router, **kw):
+    """An ActorService in a thread; stopped (and checked for exit 0) on leaving."""
+    cfg = ActorConfig(**{"actor_id": "a1", "task": "active_track", "seed": 1, **kw})
+    service = ActorService(cfg, TransportConfig(router=router))
+    result = {}
+    thread = threading.Thread(target=lambda: result.setdefault("rc", service.run()), daemon=True)
+    thread.start()
+    assert service.ready.wait(20), "actor did not come up"
+    try:
+        yield service
+    finally:
+        service.stop()
+        thread.join(20)
+        assert not thread.is_alive(), "actor did not stop"
+    assert result["rc"] == 0
+
+
+@pytest.fixture
+def actor_factory(router):
+    """`actor_factory(**ActorConfig fields)`: a context manager running an actor on the test router."""
+    return lambda **kw: running_actor(router, **kw)

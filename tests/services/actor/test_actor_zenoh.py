@@ -3,7 +3,6 @@
 The actor runs in a thread of the test process (its own client session), the test plays learner,
 supervisor and station with another session. Timing bounds are generous: the host is small and busy.
 """
-import contextlib
 import os
 import signal
 import subprocess
@@ -17,9 +16,6 @@ import numpy as np
 import pytest
 
 from common.protocol import Keys, decode, encode
-from common.transport import TransportConfig
-from services.actor.core import ActorConfig
-from services.actor.main import ActorService
 
 pytestmark = pytest.mark.timeout(60)
 K = Keys()
@@ -64,22 +60,6 @@ def _brief(msg):
     return {k: v for k, v in msg.items() if k not in ("obs", "tensors")}
 
 
-@contextlib.contextmanager
-def running_actor(router, **kw):
-    cfg = ActorConfig(**{"actor_id": "a1", "task": "active_track", "seed": 1, **kw})
-    service = ActorService(cfg, TransportConfig(router=router))
-    result = {}
-    thread = threading.Thread(target=lambda: result.setdefault("rc", service.run()), daemon=True)
-    thread.start()
-    assert service.ready.wait(20), "actor did not come up"
-    try:
-        yield service
-    finally:
-        service.stop()
-        thread.join(20)
-        assert not thread.is_alive(), "actor did not stop"
-    assert result["rc"] == 0
-
 
 def weights_msg(version, obs_dim=10, act_dim=3, hidden=(8, 8)):
     from common.learner import Policy
@@ -90,10 +70,10 @@ def weights_msg(version, obs_dim=10, act_dim=3, hidden=(8, 8)):
             "tensors": {k: v.numpy().copy() for k, v in p.actor.state_dict().items()}}
 
 
-def test_streams_numbered_batches_and_exits_after_max_env_steps(router, session):
+def test_streams_numbered_batches_and_exits_after_max_env_steps(router, session, actor_factory):
     batches = Collector(session, K.transitions("a1"), "transitions")
     states = Collector(session, K.state("a1"), "state")
-    with running_actor(router, max_env_steps=400, batch_size=64) as service:
+    with actor_factory(max_env_steps=400, batch_size=64) as service:
         pass_deadline = time.monotonic() + 30
         while service.core is None or not service.core.finished:
             assert time.monotonic() < pass_deadline
@@ -109,10 +89,10 @@ def test_streams_numbered_batches_and_exits_after_max_env_steps(router, session)
     assert all((m["policy_version"] == -1).all() for m in items)
 
 
-def test_liveliness_and_weights_from_late_learner(router, session):
+def test_liveliness_and_weights_from_late_learner(router, session, actor_factory):
     states = Collector(session, K.state("a1"), "state")
     batches = Collector(session, K.transitions("a1"), "transitions")
-    with running_actor(router, step_rate_hz=200):
+    with actor_factory(step_rate_hz=200):
         replies = list(session.liveliness().get(K.alive("actor", "a1"), timeout=5.0))
         assert [str(r.ok.key_expr) for r in replies if r.ok] == [K.alive("actor", "a1")]
         # no learner yet: the actor acts anyway
@@ -154,9 +134,9 @@ def test_liveliness_and_weights_from_late_learner(router, session):
     assert {3, 5} <= versions and 4 not in versions and 9 not in versions
 
 
-def test_malformed_payloads_are_counted_not_fatal(router, session):
+def test_malformed_payloads_are_counted_not_fatal(router, session, actor_factory):
     states = Collector(session, K.state("a1"), "state")
-    with running_actor(router, step_rate_hz=200):
+    with actor_factory(step_rate_hz=200):
         states.wait_for(lambda s: s["env_steps"] > 0, what="first steps")
         for key in (K.cmd("a1"), K.control("a1"), K.weights):
             session.put(key, b"\x00 not msgpack")
@@ -172,7 +152,7 @@ def test_malformed_payloads_are_counted_not_fatal(router, session):
         assert s["mode"] == "agent"
 
 
-def test_human_control_commands_hold_and_fresh_grant(router, session):
+def test_human_control_commands_hold_and_fresh_grant(router, session, actor_factory):
     states = Collector(session, K.state("a1"), "state")
     batches = Collector(session, K.transitions("a1"), "transitions")
     control_pub = session.declare_publisher(K.control("a1"))
@@ -186,7 +166,7 @@ def test_human_control_commands_hold_and_fresh_grant(router, session):
         cmd_pub.put(encode("cmd", {"actor": "a1", "station": station, "epoch": epoch, "seq": seq,
                                    "sent": time.time(), "action": np.array([0.2, -0.1, 0.0], np.float32)}))
 
-    with running_actor(router, deadline=0.5, step_rate_hz=500):
+    with actor_factory(deadline=0.5, step_rate_hz=500):
         states.wait_for(lambda s: s["env_steps"] > 0, what="first steps")
         control("human", 1, "s1")
         s = states.wait_for(lambda s: s["mode"] == "human" and s["epoch"] == 1, what="human mode")
@@ -217,9 +197,9 @@ def test_human_control_commands_hold_and_fresh_grant(router, session):
     assert human.sum() == 20
 
 
-def test_frames(router, session):
+def test_frames(router, session, actor_factory):
     frames = Collector(session, K.frame("a1"), "frame")
-    with running_actor(router, publish_frames=True, frame_every=5, step_rate_hz=100):
+    with actor_factory(publish_frames=True, frame_every=5, step_rate_hz=100):
         f = frames.wait_for(lambda f: f["seq"] >= 1, timeout=20, what="two frames")
     assert f["image"].shape == (128, 128, 3) and f["image"].dtype == np.uint8 and f["image"].any()
 

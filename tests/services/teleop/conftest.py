@@ -5,7 +5,6 @@ enough for a station: grants a free actor with epoch + 1 and publishes `control`
 lease held by another station, renews for the holder, ends leases on release or expiry (agent mode,
 epoch + 1), renews on heartbeats, and republishes every actor's control every 0.5 s.
 """
-import contextlib
 import threading
 import time
 from collections import Counter
@@ -13,9 +12,6 @@ from collections import Counter
 import pytest
 
 from common.protocol import Keys, decode, encode
-from common.transport import TransportConfig
-from services.actor.core import ActorConfig
-from services.actor.main import ActorService
 
 K = Keys()
 
@@ -149,24 +145,3 @@ def supervisor(make_supervisor):
     return make_supervisor()
 
 
-@contextlib.contextmanager
-def running_actor(router, **kw):
-    """An ActorService in a thread; stopped (and checked for exit 0) on leaving."""
-    cfg = ActorConfig(**{"actor_id": "a1", "task": "active_track", "seed": 1, **kw})
-    service = ActorService(cfg, TransportConfig(router=router))
-    result = {}
-    thread = threading.Thread(target=lambda: result.setdefault("rc", service.run()), daemon=True)
-    thread.start()
-    assert service.ready.wait(20), "actor did not come up"
-    try:
-        yield service
-    finally:
-        service.stop()
-        thread.join(20)
-        assert not thread.is_alive(), "actor did not stop"
-    assert result["rc"] == 0
-
-
-@pytest.fixture
-def actor_factory(router):
-    return lambda **kw: running_actor(router, **kw)
