@@ -115,21 +115,32 @@ class RejectCounter:
             return dict(self.counts)
 
 
-@contextlib.contextmanager
-def stop_on_signals(stop):
-    """Call `stop()` on SIGINT/SIGTERM while inside the block (only from the main thread, where
-    Python delivers signals; services run in test threads too); the old handlers come back after."""
+def install_stop_handlers(stop):
+    """Make SIGINT/SIGTERM call `stop()`; returns a function that puts the old handlers back.
+
+    Only from the main thread, where Python delivers signals (services also run in test threads,
+    where this does nothing)."""
     if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+        return lambda: None
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:
         signal.signal(s, lambda signum, frame: stop())
+
+    def restore():
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop):
+    """`install_stop_handlers` for the duration of a block."""
+    restore = install_stop_handlers(stop)
     try:
         yield
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        restore()
 
 
 def free_tcp_endpoint() -> str:

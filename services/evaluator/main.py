@@ -15,7 +15,6 @@ import dataclasses
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 import time
@@ -68,7 +67,7 @@ def run(args, stop: threading.Event | None = None) -> int:
     import zenoh
 
     from common.protocol import Keys, ProtocolError, decode, encode
-    from common.transport import TransportConfig, open_session
+    from common.transport import TransportConfig, install_stop_handlers, open_session
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -84,9 +83,7 @@ def run(args, stop: threading.Event | None = None) -> int:
     K = Keys(tc.prefix)
 
     stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = install_stop_handlers(stop.set)
 
     def take(kind: str, payload):
         try:
@@ -137,8 +134,7 @@ def run(args, stop: threading.Event | None = None) -> int:
             token.undeclare()
             weights_sub.undeclare()
             leases_sub.undeclare()
-            for s, h in previous.items():
-                signal.signal(s, h)
+            restore_signals()
     print("[evaluator] stats " + json.dumps(core.stats()), flush=True)
     return code
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import sys
 import threading
 import time
@@ -46,15 +45,13 @@ def format_leases(m: dict) -> str:
 
 def run(args, stop: threading.Event | None = None, out=None) -> int:
     from common.protocol import Keys, ProtocolError, decode
-    from common.transport import RejectCounter, TransportConfig, open_session
+    from common.transport import RejectCounter, TransportConfig, install_stop_handlers, open_session
 
     out = out or sys.stdout
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     K = Keys(tc.prefix)
     stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = install_stop_handlers(stop.set)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     rejects = RejectCounter("watch", log_first=0)
 
@@ -99,8 +96,7 @@ def run(args, stop: threading.Event | None = None, out=None) -> int:
         finally:
             for s in subs:
                 s.undeclare()
-            for s, h in previous.items():
-                signal.signal(s, h)
+            restore_signals()
     if rejects.total:
         print(f"[watch] ignored {rejects.total} malformed message(s): {rejects.snapshot()}", file=sys.stderr)
     return code

@@ -17,7 +17,6 @@ import dataclasses
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 import time
@@ -89,18 +88,12 @@ def config_from_args(args) -> LearnerServiceConfig:
     ).resolved()
 
 
-def _install_signals(stop: threading.Event) -> dict:
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    return {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-
-
 def run(args, stop: threading.Event | None = None) -> int:
     """Run the learner until its steps are done (0), a signal (0) or a bad checkpoint (2)."""
     import zenoh
 
     from common.protocol import Keys, ProtocolError, decode, encode
-    from common.transport import TransportConfig, open_session
+    from common.transport import TransportConfig, install_stop_handlers, open_session
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -127,7 +120,7 @@ def run(args, stop: threading.Event | None = None) -> int:
     K = Keys(tc.prefix)
 
     stop = stop or threading.Event()
-    previous = _install_signals(stop)
+    restore_signals = install_stop_handlers(stop.set)
     inbox: deque = deque()
     wake = threading.Event()
     latest_weights: list[bytes | None] = [None]
@@ -230,8 +223,7 @@ def run(args, stop: threading.Event | None = None) -> int:
             sub.undeclare()
             queryable.undeclare()
             token.undeclare()
-            for s, h in previous.items():
-                signal.signal(s, h)
+            restore_signals()
     print("[learner] stats " + json.dumps(service.stats()), flush=True)
     return 0
 
