@@ -144,9 +144,24 @@ def stop_on_signals(stop):
 
 
 def free_tcp_endpoint() -> str:
-    """A loopback TCP endpoint on a port free right now (for tests and `proctor up`)."""
+    """A loopback TCP endpoint on a port free right now (for tests and `proctor up`).
+
+    The port is drawn below Linux's ephemeral range (32768+), where the OS never hands out ports for
+    outgoing connections: a port picked with bind(0) can be taken by some client's connection before
+    the router binds it.
+    """
+    import random
     import socket
 
-    with socket.socket() as s:
+    rng = random.SystemRandom()
+    for _ in range(200):
+        port = rng.randrange(20000, 32000)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return f"tcp/127.0.0.1:{port}"
+    with socket.socket() as s:  # everything taken: fall back to the OS's choice
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
