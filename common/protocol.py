@@ -150,7 +150,7 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
     "weights": {
         "version": (_INT, True), "learner_steps": (_INT, True), "env_steps": (_INT, True),
         "sent": (_FLOAT, True), "method": (_STR, True), "obs_dim": (_INT, True), "act_dim": (_INT, True),
-        "hidden": (list, True), "tensors": (_MAP, True),
+        "hidden": (list, True), "tensors": (_MAP, True), "run": (_STR, False),
     },
     # actor -> supervisor, stations, oracle: latest state
     "state": {

@@ -147,6 +147,7 @@ class ActorCore:
 
         self.policy = None
         self.policy_version = -1
+        self.weights_run = None  # the learner incarnation of the loaded weights
         if not cfg.random_until_weights:
             from common.learner import LearnerConfig, Policy
 
@@ -300,7 +301,9 @@ class ActorCore:
     def on_weights(self, msg: dict) -> bool:
         """Load decoded `weights` if newer than the current version; True if loaded."""
         version = int(msg["version"])
-        if version <= self.policy_version:
+        run = msg.get("run")
+        new_run = run is not None and run != self.weights_run
+        if version <= self.policy_version and not new_run:
             self.stats["weights_ignored"] += 1
             return False
         if msg["obs_dim"] != self.obs_dim or msg["act_dim"] != self.act_dim:
@@ -321,6 +324,9 @@ class ActorCore:
             self.rejects.reject("bad_weights", f"weights v{version}: {exc}")
             return False
         self.policy, self.policy_version = policy, version
+        if new_run and self.weights_run is not None:
+            self.stats["learner_runs"] += 1  # a fresh learner: its versions start again
+        self.weights_run = run if run is not None else self.weights_run
         self.stats["weights_loaded"] += 1
         return True
 

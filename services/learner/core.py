@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import secrets
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,6 +178,9 @@ class LearnerService:
         self.lag_count = 0
         self.weights_sent = 0
         self.last_weights_version = -1
+        # this learner's incarnation: kept across checkpoint restores, new for a fresh learner, so
+        # actors accept a fresh learner's (lower) weight versions instead of ignoring them for good
+        self.run_id = secrets.token_hex(8)
         self._rate_mark: tuple[float, int] | None = None
         self._rate = 0.0
 
@@ -323,6 +327,7 @@ class LearnerService:
             "env_steps": self.trained_env_steps, "sent": wall_clock(), "method": self.learner.method,
             "obs_dim": self.learner.obs_dim, "act_dim": self.learner.act_dim,
             "hidden": [int(h) for h in self.learner.config.hidden], "tensors": self.learner.weights(),
+            "run": self.run_id,
         }
 
     def stats(self, now: float | None = None, **extra) -> dict:
@@ -365,7 +370,7 @@ class LearnerService:
             "counters": {"gaps": self.gaps, "duplicates": self.duplicates, "restarts": self.restarts,
                          "after_done": self.after_done, "skipped_updates": self.skipped_updates,
                          "lag_sum": self.lag_sum, "lag_count": self.lag_count, "weights_sent": self.weights_sent,
-                         "last_weights_version": self.last_weights_version},
+                         "last_weights_version": self.last_weights_version, "run_id": self.run_id},
             "rejects": self.rejects.snapshot(),
         }
 

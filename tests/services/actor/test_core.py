@@ -258,6 +258,16 @@ def test_weights_versions():
     assert core.rejects.total == 0
 
 
+def test_weights_of_a_fresh_learner_are_loaded_despite_lower_versions():
+    """A learner started afresh (no checkpoint) numbers its weights from 1 again: a new `run`."""
+    core = make_core()
+    assert core.on_weights({**_weights_msg(core, 500), "run": "first"})
+    assert not core.on_weights({**_weights_msg(core, 400), "run": "first"})  # same learner, older: ignored
+    assert core.on_weights({**_weights_msg(core, 3), "run": "second"})  # a fresh learner: loaded
+    assert core.policy_version == 3 and core.stats["learner_runs"] == 1
+    assert not core.on_weights({**_weights_msg(core, 2), "run": "second"})
+
+
 def test_weights_with_wrong_dims_or_tensors_rejected():
     core = make_core()
     assert not core.on_weights(_weights_msg(core, 1, obs_dim=core.obs_dim + 1))
