@@ -67,18 +67,23 @@ class LoopbackActor:
             self.step_in_episode = 0
 
 
+def exchange(actor, sup, oracle, now):
+    """One round of actor state -> supervisor and oracle -> controls and commands -> actor."""
+    st = actor.state()
+    for c in sup.on_state(st, now) + sup.expire(now):
+        actor.on_control(c)
+    out = oracle.poll({actor.actor: st}, sup, now)
+    for c in out.controls:
+        actor.on_control(c)
+    for m in out.cmds:
+        actor.on_cmd(m)
+
+
 def run(actor, steps, sup=None, oracle=None, dt=0.01):
     now = 0.0
     for _ in range(steps):
         if sup is not None:
-            st = actor.state()
-            for c in sup.on_state(st, now) + sup.expire(now):
-                actor.on_control(c)
-            out = oracle.poll({actor.actor: st}, sup, now)
-            for c in out.controls:
-                actor.on_control(c)
-            for m in out.cmds:
-                actor.on_cmd(m)
+            exchange(actor, sup, oracle, now)
         actor.step()
         now += dt
     return actor
@@ -202,14 +207,7 @@ def test_gauze_oracle_brings_the_tool_back_into_the_safe_box():
         now = 0.0
         for _ in range(steps):
             if sup is not None:
-                st = actor.state()
-                for c in sup.on_state(st, now) + sup.expire(now):
-                    actor.on_control(c)
-                o = oracle.poll({actor.actor: st}, sup, now)
-                for c in o.controls:
-                    actor.on_control(c)
-                for m in o.cmds:
-                    actor.on_cmd(m)
+                exchange(actor, sup, oracle, now)
             actor.step()
             out += not trig.inside(actor.obs)
             now += 0.01
