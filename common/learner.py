@@ -290,6 +290,22 @@ def _actor_weights(actor: Actor) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
 
 
+def weights_sha256(weights: Mapping[str, np.ndarray]) -> str:
+    """Hex SHA-256 of actor weights: each tensor's name, shape and little-endian float32 bytes, by name.
+
+    The same on both buses (weights travel as raw float32 bytes), so `summary.json`'s
+    `weights_sha256` from `proctor train` and from `proctor up --sync` can be compared.
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        a = np.ascontiguousarray(np.asarray(weights[name], dtype="<f4"))
+        h.update(f"{name}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def _load_actor_weights(actor: Actor, weights: Mapping[str, np.ndarray]) -> None:
     own = actor.state_dict()
     if set(weights) != set(own):

@@ -10,6 +10,7 @@ Input validation lives in `common.learner.validate_batch`; the buffers trust the
 """
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -39,6 +40,28 @@ def field_specs(obs_dim: int, act_dim: int) -> dict[str, tuple[tuple[int, ...], 
 
 
 FIELDS = tuple(field_specs(1, 1))
+
+#: The fields a transition's digest covers, in this order: what the transition *is*, not who sent it
+#: (actor_id and seq are transport bookkeeping and differ between topologies).
+DIGEST_FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "human", "policy_version")
+#: The digest of an empty replay.
+EMPTY_DIGEST = bytes(32)
+
+
+def chain_digest(digest: bytes, batch: Mapping[str, np.ndarray], specs) -> bytes:
+    """`digest` extended by each transition of `batch` in order: d <- sha256(d || transition bytes).
+
+    Chained per transition, so the result depends only on the transitions and their order, not on
+    how they were cut into batches; 32 bytes of state, so it goes into a checkpoint as it is.
+    """
+    n = len(batch["reward"])
+    if n == 0:
+        return digest
+    cols = [np.ascontiguousarray(np.asarray(batch[k], dtype=specs[k][1]).reshape(n, -1)).view(np.uint8)
+            for k in DIGEST_FIELDS]
+    for row in np.concatenate(cols, axis=1):
+        digest = hashlib.sha256(digest + row.tobytes()).digest()
+    return digest
 
 
 def packed_slices(obs_dim: int, act_dim: int) -> dict[str, slice]:
@@ -132,6 +155,9 @@ class DualReplay:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, human_capacity: int | None = None):
         self.agent = ReplayBuffer(capacity, obs_dim, act_dim)
         self.human = ReplayBuffer(human_capacity or capacity, obs_dim, act_dim)
+        self.digest = EMPTY_DIGEST
+        """chained SHA-256 of every transition added, in insertion order, across R_A and R_E
+        (`chain_digest`); `summary.json`'s `replay_sha256` is its hex"""
 
     def __len__(self) -> int:
         return len(self.agent) + len(self.human)
@@ -139,6 +165,7 @@ class DualReplay:
     def add(self, batch: Mapping[str, np.ndarray]) -> None:
         """Route each transition to R_E if batch['human'] is true, else to R_A."""
         human = np.asarray(batch["human"], dtype=bool)
+        self.digest = chain_digest(self.digest, batch, self.agent.specs)
         for buf, mask in ((self.human, human), (self.agent, ~human)):
             if mask.any():
                 buf.add({k: v[mask] for k, v in batch.items()})
@@ -204,8 +231,12 @@ class DualReplay:
         self.human.gather_packed(idx_e, out[k:])
 
     def state_dict(self) -> dict:
-        return {"agent": self.agent.state_dict(), "human": self.human.state_dict()}
+        return {"agent": self.agent.state_dict(), "human": self.human.state_dict(),
+                "digest": np.frombuffer(self.digest, np.uint8).copy()}
 
     def load_state_dict(self, state: Mapping) -> None:
         self.agent.load_state_dict(state["agent"])
         self.human.load_state_dict(state["human"])
+        # a checkpoint from before digests existed: the digest restarts (documented, not silent)
+        digest = state.get("digest")
+        self.digest = EMPTY_DIGEST if digest is None else np.asarray(digest, np.uint8).tobytes()

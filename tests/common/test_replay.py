@@ -96,3 +96,70 @@ def test_state_dict_round_trip():
             np.testing.assert_array_equal(a.data[k], b.data[k])
     with pytest.raises(ValueError, match="capacity"):
         DualReplay(7, 2, 1).load_state_dict(state)
+
+
+def _transitions(n, obs_dim=3, act_dim=2, seed=0, human_every=3):
+    rng = np.random.default_rng(seed)
+    return {
+        "obs": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+        "reward": rng.normal(size=n).astype(np.float32),
+        "next_obs": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "terminated": rng.random(n) < 0.1, "truncated": rng.random(n) < 0.1,
+        "human": np.arange(n) % human_every == 0,
+        "policy_version": np.arange(n, dtype=np.int64),
+    }
+
+
+def _slice(batch, a, b):
+    return {k: v[a:b] for k, v in batch.items()}
+
+
+def test_replay_digest_ignores_batch_boundaries_and_sender():
+    data = _transitions(50)
+    whole = DualReplay(100, 3, 2)
+    whole.add(data)
+    pieces = DualReplay(100, 3, 2)
+    for a, b in ((0, 1), (1, 17), (17, 49), (49, 50)):
+        pieces.add({**_slice(data, a, b), "actor_id": np.full(b - a, 7), "seq": np.arange(a, b)})
+    assert whole.digest == pieces.digest != bytes(32)
+
+
+def test_replay_digest_sees_order_content_and_flags():
+    data = _transitions(20)
+    ref = DualReplay(100, 3, 2)
+    ref.add(data)
+    swapped = DualReplay(100, 3, 2)
+    swapped.add(_slice(data, 10, 20))
+    swapped.add(_slice(data, 0, 10))
+    assert swapped.digest != ref.digest
+    flipped = DualReplay(100, 3, 2)
+    flipped.add({**data, "human": ~data["human"]})
+    assert flipped.digest != ref.digest
+    nudged = DualReplay(100, 3, 2)
+    obs = data["obs"].copy()
+    obs[5, 1] = np.nextafter(obs[5, 1], np.float32(np.inf))
+    nudged.add({**data, "obs": obs})
+    assert nudged.digest != ref.digest
+
+
+def test_replay_digest_survives_a_checkpoint():
+    data = _transitions(30)
+    first = DualReplay(100, 3, 2)
+    first.add(_slice(data, 0, 12))
+    resumed = DualReplay(100, 3, 2)
+    resumed.load_state_dict(first.state_dict())
+    resumed.add(_slice(data, 12, 30))
+    straight = DualReplay(100, 3, 2)
+    straight.add(data)
+    assert resumed.digest == straight.digest
+
+
+def test_weights_sha256_covers_names_shapes_and_values():
+    from common.learner import weights_sha256
+
+    w = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.ones(3, np.float32)}
+    assert weights_sha256(w) == weights_sha256({"b": w["b"].astype(np.float64), "a": w["a"]})
+    assert weights_sha256(w) != weights_sha256({**w, "a": w["a"].reshape(3, 2)})
+    assert weights_sha256(w) != weights_sha256({**w, "b": w["b"] * 2})
+    assert weights_sha256(w) != weights_sha256({"c": w["a"], "b": w["b"]})
