@@ -4,10 +4,21 @@ with decreasing frequency, in segments that start when the task needs help.
 The paper (Section V.C): "the frequency of human intervention is reduced throughout training, and
 all the interventions are done in the first half of the training process"; 500 human steps for
 ActiveTrack, 1,000 / 1,500 / 2,000 for GauzeRetrieve plus about 200 steps of initial full
-demonstration. Here the human may have spent at most `allowance(t)` steps by env step t, a curve
-that rises steeply at first and flattens to the whole budget at the end of the intervention window;
-within that allowance a segment starts when the task's trigger says the agent needs help, and lasts
-until the trigger says the situation is resolved (or the episode ends, or the allowance runs out).
+demonstration. The protocol, exactly (`InterventionSchedule`, used by `proctor train` and by the
+supervisor of `proctor up`):
+
+- the intervention window is env steps `0 <= t < window * total_steps` (the first half);
+- by env step t the human may have spent at most `allowance(t)` steps, a curve whose rate falls
+  linearly from its peak at t = 0 to zero at the window's end, where it reaches the whole budget;
+- a segment *starts* only inside the window and while the steps spent are below the allowance
+  (`may_start`); once started it goes on while inside the window and below the whole budget
+  (`may_continue`), so it may run past the curve (by one segment: the next start waits until the
+  curve has caught up) but never past the budget and never past the window: a segment under way at
+  the window's end stops at that step;
+- plain SAC gets no interventions and no demonstration (`method_budget`).
+
+Within that, a segment starts when the task's trigger says the agent needs help, and lasts until
+the trigger says the situation is resolved (or the episode ends, or `may_continue` says no).
 """
 from __future__ import annotations
 
@@ -40,14 +51,45 @@ class InterventionSchedule:
         if self.total_steps <= 0 or not 0 < self.window <= 1:
             raise ValueError("total_steps must be positive and window in (0, 1]")
 
+    @property
+    def window_end(self) -> float:
+        """The first env step outside the intervention window (`window * total_steps`)."""
+        return self.window * self.total_steps
+
+    def in_window(self, step: int) -> bool:
+        """Env step `step` (0-based, the step about to be taken) lies inside the intervention window."""
+        return step < self.window_end
+
     def allowance(self, step: int) -> float:
         """Human steps (beyond the demonstration) that may have been spent by env step `step`.
 
-        Rate ∝ (1 − x) on x = step / window-end: frequency falls linearly to zero at the window end.
+        Rate ∝ (1 − x) on x = step / window-end: frequency falls linearly to zero at the window end,
+        where the allowance reaches the whole budget (and stays there; `in_window` ends interventions).
         """
-        end = self.window * self.total_steps
-        x = min(max(step, 0) / end, 1.0)
+        x = min(max(step, 0) / self.window_end, 1.0)
         return self.budget * (1.0 - (1.0 - x) ** 2)
+
+    def may_start(self, step: int, used: int) -> bool:
+        """A new intervention segment may start at env step `step` with `used` steps spent."""
+        return self.in_window(step) and used < min(self.budget, self.allowance(step))
+
+    def may_continue(self, step: int, used: int) -> bool:
+        """A segment under way may take env step `step`: inside the window and below the budget."""
+        return self.in_window(step) and used < self.budget
+
+
+#: Methods that learn without any human: no interventions, no demonstration.
+METHODS_WITHOUT_HUMAN = ("sac",)
+
+
+def uses_human(method: str) -> bool:
+    """Whether a method learns from a human at all (every method but plain SAC)."""
+    return method not in METHODS_WITHOUT_HUMAN
+
+
+def method_budget(method: str, budget: int) -> int:
+    """The intervention budget a method gets: 0 for plain SAC, else `budget`."""
+    return int(budget) if uses_human(method) else 0
 
 
 class ActiveTrackTrigger:
@@ -129,12 +171,11 @@ class SimulatedHuman:
     def _decide(self, step: int, obs: np.ndarray) -> bool:
         if self._demo_episode:
             return True
-        allowed = self.used < min(self.schedule.budget, self.schedule.allowance(step))
         if self._active:
-            if not allowed or self.trigger.resolved(obs, self._segment_steps):
+            if not self.schedule.may_continue(step, self.used) or self.trigger.resolved(obs, self._segment_steps):
                 self._active = False
             return self._active
-        if allowed and self.trigger.needs_help(obs, self._episode_step):
+        if self.schedule.may_start(step, self.used) and self.trigger.needs_help(obs, self._episode_step):
             self._active, self._segment_steps = True, 0
             self.segments += 1
             self.operator.reset()
