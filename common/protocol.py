@@ -51,6 +51,10 @@ class Keys:
     def cmd(self, actor: str = "*") -> str:
         return f"{self.prefix}/actor/{actor}/cmd"
 
+    def watch(self, actor: str = "*", station: str = "*") -> str:
+        """Liveliness token of a station looking at an actor (the actor then steps in real time)."""
+        return f"{self.prefix}/actor/{actor}/watch/{station}"
+
     @property
     def weights(self) -> str:
         return f"{self.prefix}/learner/weights"
