@@ -15,7 +15,7 @@ supervisor of `proctor up`):
   (`may_continue`), so it may run past the curve (by one segment: the next start waits until the
   curve has caught up) but never past the budget and never past the window: a segment under way at
   the window's end stops at that step;
-- plain SAC gets no interventions and no demonstration (`method_budget`).
+- plain SAC gets no interventions and no demonstration (`common.tasks.TaskSpec.budget_for`).
 
 Within that, a segment starts when the task's trigger says the agent needs help, and lasts until
 the trigger says the situation is resolved (or the episode ends, or `may_continue` says no).
@@ -77,19 +77,6 @@ class InterventionSchedule:
         """A segment under way may take env step `step`: inside the window and below the budget."""
         return self.in_window(step) and used < self.budget
 
-
-#: Methods that learn without any human: no interventions, no demonstration.
-METHODS_WITHOUT_HUMAN = ("sac",)
-
-
-def uses_human(method: str) -> bool:
-    """Whether a method learns from a human at all (every method but plain SAC)."""
-    return method not in METHODS_WITHOUT_HUMAN
-
-
-def method_budget(method: str, budget: int) -> int:
-    """The intervention budget a method gets: 0 for plain SAC, else `budget`."""
-    return int(budget) if uses_human(method) else 0
 
 
 class ActiveTrackTrigger:

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from common.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate_policy  # noqa: F401 (EVAL_SEED_BASE re-exported)
-from common.interventions import uses_human
 
 #: Per-task defaults of the paper's protocol (Section V-VI).
 TASK_DEFAULTS = {
@@ -74,7 +73,7 @@ class TrainConfig:
                 setattr(cfg, name, d[name])
         if cfg.eval_episode_steps is None:
             cfg.eval_episode_steps = d["eval_episode_steps"]
-        if not uses_human(cfg.method):  # plain SAC: no interventions, no demonstration
+        if cfg.method == "sac":
             cfg.budget, cfg.demo_steps = 0, 0
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / cell_name(cfg))

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from common.envs.active_track import ActiveTrackEnv
-from common.interventions import (ActiveTrackTrigger, GauzeRetrieveTrigger, InterventionSchedule, SimulatedHuman,
-                                  method_budget, uses_human)
+from common.interventions import ActiveTrackTrigger, GauzeRetrieveTrigger, InterventionSchedule, SimulatedHuman
+from common.tasks import task_spec
 from common.operators import make_operator
 
 
@@ -150,9 +150,9 @@ def test_never_over_budget_even_with_long_segments(budget):
 def test_plain_sac_gets_no_interventions_and_no_demonstration():
     from common.train import Run, TrainConfig
 
-    assert not uses_human("sac") and method_budget("sac", 500) == 0
-    assert all(uses_human(m) and method_budget(m, 500) == 500 for m in ("hi_sac", "ia_sac", "gail_sac"))
     for task in ("active_track", "gauze_retrieve"):
+        assert task_spec(task).budget_for("sac", 500) == 0 and task_spec(task).demo_steps_for("sac", 200) == 0
+        assert all(task_spec(task).budget_for(m, 700) == 700 for m in ("hi_sac", "ia_sac", "gail_sac"))
         cfg = TrainConfig(task=task, method="sac", budget=500, demo_steps=200, run_dir="unused").resolved()
         assert (cfg.budget, cfg.demo_steps) == (0, 0)
     assert TrainConfig(task="gauze_retrieve", method="gail_sac", budget=1_500).resolved().budget == 1_500
