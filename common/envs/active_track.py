@@ -367,7 +367,9 @@ class ActiveTrackEnv(gym.Env):
         if self._scene is None:
             from common.envs.scene import ActiveTrackScene
 
-            self._scene = ActiveTrackScene(self.arm, self.world_T_rcm)
+            self._scene = ActiveTrackScene(self.arm, self.world_T_rcm, cube_size=CUBE_SIZE, cube_z=CUBE_Z,
+                                           target_colour=TARGET_COLOUR, distractor_colours=DISTRACTOR_COLOURS,
+                                           n_distractors=N_DISTRACTORS)
         if self._distractors is None:
             self._distractors = self._scene.place_distractors(self.np_random_for_scene(), self.trajectory)
         return self._scene

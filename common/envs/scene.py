@@ -131,19 +131,19 @@ class ActiveTrackScene:
     Only used to render images; the task's state lives in the env and is synced in `sync`.
     """
 
-    def __init__(self, arm: SerialArm, world_T_rcm: np.ndarray):
-        from common.envs import active_track as at
-
-        self.at = at
+    def __init__(self, arm: SerialArm, world_T_rcm: np.ndarray, *, cube_size: float, cube_z: float,
+                 target_colour, distractor_colours, n_distractors: int):
+        """Colours are RGB 0-255; `distractor_colours[i // 2]` colours distractor i (two of each)."""
+        self.cube_z = cube_z
         self.client = new_client()
         c = self.client
         box(c, (1.5, 1.5, 0.005), (0.82, 0.8, 0.75, 1), position=(0.15, 0, CUBE_FLOOR_Z))
         self.ecm = arm_multibody(c, arm, world_T_rcm, radius=0.0085)
-        h = at.CUBE_SIZE / 2
-        self.target = box(c, (h, h, h), tuple(v / 255 for v in at.TARGET_COLOUR) + (1,), collide=False)
+        h = cube_size / 2
+        self.target = box(c, (h, h, h), tuple(v / 255 for v in target_colour) + (1,), collide=False)
         self.distractors = [
-            box(c, (h, h, h), tuple(v / 255 for v in at.DISTRACTOR_COLOURS[i // 2]) + (1,), collide=False)
-            for i in range(at.N_DISTRACTORS)
+            box(c, (h, h, h), tuple(v / 255 for v in distractor_colours[i // 2]) + (1,), collide=False)
+            for i in range(n_distractors)
         ]
 
     def place_distractors(self, rng: np.random.Generator, trajectory: np.ndarray) -> list:
@@ -159,7 +159,7 @@ class ActiveTrackScene:
             placed.append(xy)
             yaw = rng.uniform(-math.pi, math.pi)
             self.client.resetBasePositionAndOrientation(
-                body, (float(xy[0]), float(xy[1]), self.at.CUBE_Z), pybullet.getQuaternionFromEuler((0, 0, yaw))
+                body, (float(xy[0]), float(xy[1]), self.cube_z), pybullet.getQuaternionFromEuler((0, 0, yaw))
             )
         return placed
 
