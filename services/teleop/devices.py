@@ -12,9 +12,26 @@ joystick or a keyboard plug in the same way:
   the actor's deadline (default 0.1 s). Devices with their own input stream (MTM topics at 100 Hz,
   /dev/input/js0 events) should read it in their own thread and have `read` return the latest
   mapped value, or None if that value is older than their own staleness bound.
-- `reset()` is called when the station gets a (new) lease: forget internal state (delays, grasp
-  phases, clutch offsets); a real device should also require a fresh deadman press here
-  (docs: notes/teleop.md section 7, "3 -> 2 must not re-enable").
+- `reset(keep_engaged=False)` is called when the station gets a (new) lease: forget internal state
+  (delays, grasp phases, clutch offsets, motion references). What happens to the operator's
+  engagement depends on why the lease was asked for:
+  - `keep_engaged=True`: the station asked for this lease *because* the operator engaged (a person's
+    station asks only then, see below). That engagement carries over into the lease: if the
+    operator is still engaged, the device stays engaged and drives from the first state. Without
+    this the grant would cancel the very press that asked for it, and the actor would hold at once.
+  - `keep_engaged=False`: a lease the operator did not ask for by engaging (a scripted station's
+    lease, a lease taken again after the actor held although the operator stayed engaged, any
+    re-grant after a preemption or loss). A person's device must require a *fresh* engagement:
+    the deadman pressed anew (a button held through the grant must be released first), space
+    again, the presence pedal released and pressed (docs: notes/teleop.md section 7, "3 -> 2 must
+    not re-enable").
+- `engaged` (a property, person's devices only: keyboard, joystick, MTM): whether the operator is
+  engaged and asking to drive *now*: joystick deadman held, MTM presence, keyboard engaged with
+  space and a motion key held. A station with such a device asks for a lease only while it is
+  True (and passes `keep_engaged=True` on that grant); when the operator lets go (`engaged` turns
+  False, `read` gives one stop command then None) the actor holds after its deadline, and the
+  station hands the actor back to the agent after its hold grace unless the operator engages again,
+  which takes a fresh lease. Devices without `engaged` (scripted, absent) count as always engaged.
 - `close()` releases hardware (default: nothing).
 
 Add a device by subclassing `Device` and registering a factory in `DEVICES`; `proctor attach
@@ -35,8 +52,8 @@ class Device:
     def read(self, state: dict) -> np.ndarray | None:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def reset(self) -> None:
-        """A new lease begins."""
+    def reset(self, keep_engaged: bool = False) -> None:
+        """A new lease begins; `keep_engaged`: the operator's engagement asked for it (module docstring)."""
 
     def close(self) -> None:
         """Release the hardware."""
@@ -64,7 +81,7 @@ class ScriptedDevice(Device):
             self._episode = episode
         return self.operator.act(np.asarray(state["obs"], dtype=np.float64))
 
-    def reset(self) -> None:
+    def reset(self, keep_engaged: bool = False) -> None:
         self.operator.reset()
         self._episode = None
 

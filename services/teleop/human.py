@@ -71,7 +71,8 @@ def guard(task: str, action: np.ndarray, state: dict) -> np.ndarray:
 
 
 class HumanDevice(Device):
-    """A `Device` around a mapper with `action(now)`, `set_hold(values)`, `reset()`, `engaged`, `status()`.
+    """A `Device` around a mapper with `action(now)`, `set_hold(values)`, `reset(keep_engaged)`, `engaged`,
+    `status()`.
 
     Subclasses feed the mapper from their own reader thread under `self.lock`. `read(state)` (the
     station's call) takes the mapper's action for now and applies `guard`; the latched values are
@@ -100,9 +101,10 @@ class HumanDevice(Device):
             return None
         return guard(self.task, action, state)
 
-    def reset(self) -> None:
+    def reset(self, keep_engaged: bool = False) -> None:
+        """A new lease: the engagement carries over only if it asked for the lease (devices.py)."""
         with self.lock:
-            self.mapper.reset()
+            self.mapper.reset(keep_engaged)
             self._fresh = True
 
     @property

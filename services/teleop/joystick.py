@@ -16,6 +16,9 @@ added first; the sum is clipped to [-1, 1].
 Safety (teleop.md 6.4, 7):
 - **deadman**: nothing moves unless the enable button (default RB) is held; a press counts only as
   a real event, never from JS_EVENT_INIT (a button held when the device opens is not operator input);
+- **a new lease**: the press that made the station ask for it carries over (the pad drives from the
+  grant on); any other lease (e.g. taken again after the actor held while the button stayed down)
+  needs a fresh press, the button released first (`reset`, services/teleop/devices.py);
 - **release** -> exactly one stop command (motion components 0; latched components, the jaw, keep
   their last value: a zero jaw would open it), then None: the station sends nothing, the actor holds;
 - **faults** -> the same one stop command, then None until the fault is over *and* the operator
@@ -206,7 +209,8 @@ class JoystickMapper:
       marks the device as alive. `feed(b"", now)` = polled, nothing new.
     - `fault(reason, now)`: the device failed (see the module docstring).
     - `action(now)`: the action while engaged; the one stop command after a release or fault; else None.
-    - `reset()`: a new lease: not engaged, a fresh press needed (a held button must be released first).
+    - `reset(keep_engaged=False)`: a new lease: not engaged, a fresh press needed (a held button must
+      be released first); with `keep_engaged` (the press asked for the lease) an engagement carries over.
     """
 
     def __init__(self, config: JoystickConfig | None = None):
@@ -329,7 +333,11 @@ class JoystickMapper:
             return self.stop_command()
         return None
 
-    def reset(self) -> None:
+    def reset(self, keep_engaged: bool = False) -> None:
+        """A new lease. `keep_engaged` (the press that asked for it): an engaged mapper stays engaged.
+        Otherwise not engaged, and a fresh press is needed (a held button must be released first)."""
+        if keep_engaged and self.state == ENGAGED:
+            return
         self.state = IDLE
         self.need_release = bool(self.buttons.get(self.cfg.enable_button)) or self.need_release
 

@@ -17,10 +17,14 @@ each of its repeats, and for `first_hold` (0.5 s) after a first press, which cov
 autorepeat delay (0.25-0.6 s) so that holding a key moves steadily. A terminal repeats only the
 last key pressed, so two keys cannot be held together (no diagonals by holding two keys).
 
-Safety: nothing moves until space engages, and every new lease starts disengaged (space again).
+Safety: nothing moves until space engages. For the station the operator is engaged (asking to
+drive: `KeyboardDevice.engaged`) while engaged with space *and* holding a key; that is when it asks
+for a lease, and the engagement carries over into that lease. Any other lease (e.g. taken again
+after the actor held although a key was held) starts disengaged: space again.
 While engaged, each step with no key held sends one stop command (motion 0, the jaw as it was),
-then nothing (None) until a key is held again: the actor holds. Disengaging, or an error reading
-the terminal, sends the same single stop command, then None.
+then nothing (None) until a key is held again: the actor holds, the station hands it back to the
+agent after its grace period, and the next held key takes a fresh lease. Disengaging (space, x,
+Esc), or an error reading the terminal, sends the same single stop command, then None.
 
 `KeyboardMapper` is the transport- and terminal-free logic (`on_key(key, now)`, `action(now)`);
 `KeyDecoder` turns terminal bytes into key names; `KeyboardDevice` reads stdin in cbreak mode
@@ -140,10 +144,17 @@ class KeyboardMapper:
                 a[component] += direction * (self.fast if fast else self.speed)
         return np.clip(a, -1.0, 1.0)
 
-    def reset(self) -> None:
-        """A new lease: disengaged, nothing pending, keys forgotten."""
-        self.engaged, self._stop_pending, self._idle_sent = False, False, False
-        self.held.clear()
+    def driving(self, now: float) -> bool:
+        """Engaged and a key held now: the operator is asking to drive."""
+        return self.engaged and any(until >= now for until, _ in self.held.values())
+
+    def reset(self, keep_engaged: bool = False) -> None:
+        """A new lease: nothing pending. `keep_engaged` (the engagement asked for this lease): an
+        engaged mapper stays engaged with its held keys; otherwise disengaged, keys forgotten."""
+        self._stop_pending, self._idle_sent = False, False
+        if not (keep_engaged and self.engaged):
+            self.engaged = False
+            self.held.clear()
 
     def status(self) -> str:
         if self.engaged:
@@ -258,6 +269,12 @@ class KeyboardDevice(HumanDevice):
         self._thread.start()
         if not quiet:
             print(f"[keyboard] {HELP[self.task]}", file=sys.stderr, flush=True)
+
+    @property
+    def engaged(self) -> bool:
+        """Engaged with space and holding a key: the operator asks to drive (module docstring)."""
+        with self.lock:
+            return self.mapper.driving(self.clock())
 
     def _restore(self) -> None:
         if self._saved is not None:

@@ -62,8 +62,11 @@ Mapping (`MTMMapper`, transport-free; dVRK PSM teleoperation, notes section 3)
   watchdog does not fire). On release the reference is re-captured: nothing jumps.
 - **Presence** required (`require_presence`): absent or unknown -> `action()` is None, the
   station sends nothing and the actor holds. A message with a zero stamp cannot assert presence.
-  `reset()` keeps the pedal states (they are physical; the actor's 0.1 s watchdog after a grant
-  leaves no time for a fresh press) but forgets everything else.
+  `reset(keep_engaged)` keeps the pedal states (they are physical) but forgets everything else.
+  The station asks for a lease only while the operator is present (`engaged`) and passes
+  `keep_engaged=True` on that grant, so the presence carries over; after any other lease (the
+  actor held although the operator stayed present, a re-grant) the operator must release the
+  presence pedal and press it again before anything moves.
 - **Validity.** Pose and gripper samples with a zero header stamp (the dVRK's "invalid") or a stamp
   not newer than the last one are dropped (unless the stream was stale: a restarted dVRK may count
   from lower stamps); no accepted pose within `stale` (50 ms, 5 samples at 100 Hz, local receipt
@@ -193,21 +196,44 @@ class Joy:
     buttons: tuple
 
 
-def decode_pose_stamped(data) -> PoseStamped:
-    r = _Reader(data)
+def _typed(msgtype: str):
+    """Decoder decorator: a payload that does not read as `msgtype` raises a CdrError naming the
+    expected type (the usual cause is another message type published on the topic), and so does
+    one with bytes left over after a complete message (beyond XCDR1's end padding to 4 bytes)."""
+
+    def wrap(read):
+        def decode(data):
+            r = _Reader(data) if not isinstance(data, _Reader) else data
+            try:
+                msg = read(r)
+                left = len(r.buf) - r.pos
+                if left >= 4:
+                    raise CdrError(f"{left} bytes left over after a complete message")
+            except CdrError as exc:
+                raise CdrError(f"not a {msgtype}: {exc} (another message type on this topic?)") from None
+            return msg
+
+        decode.__name__, decode.__doc__, decode.msgtype = read.__name__, read.__doc__, msgtype
+        return decode
+
+    return wrap
+
+
+@_typed("geometry_msgs/msg/PoseStamped")
+def decode_pose_stamped(r: _Reader) -> PoseStamped:
     stamp, frame = r.header()
     values = r.array("d", 8, count=7)
     return PoseStamped(stamp, frame, values[:3], values[3:])
 
 
-def decode_joint_state(data) -> JointState:
-    r = _Reader(data)
+@_typed("sensor_msgs/msg/JointState")
+def decode_joint_state(r: _Reader) -> JointState:
     stamp, frame = r.header()
     return JointState(stamp, r.strings(), r.array("d", 8), r.array("d", 8), r.array("d", 8))
 
 
-def decode_joy(data) -> Joy:
-    r = _Reader(data)
+@_typed("sensor_msgs/msg/Joy")
+def decode_joy(r: _Reader) -> Joy:
     stamp, frame = r.header()
     return Joy(stamp, r.array("f", 4), r.array("i", 4))
 
@@ -372,6 +398,8 @@ class MTMMapper:
         self._grip_at = -math.inf
         self.present = False
         self.clutched = False
+        self.await_press = False
+        """after a lease the operator did not ask for: presence must be released and pressed again"""
         # mapping state
         self._ref: np.ndarray | None = None  # None: capture at the next action
         self._backlog = np.zeros(self._gain.shape[0])
@@ -417,7 +445,18 @@ class MTMMapper:
         with self._lock:
             if present and not self.present:
                 self._rearm()
+            if not present:
+                self.await_press = False  # released: the next press is a fresh one
             self.present = bool(present)
+
+    @property
+    def engaged(self) -> bool:
+        """Present (or presence not required) and not waiting for a fresh press."""
+        with self._lock:
+            return self._engaged()
+
+    def _engaged(self) -> bool:
+        return (self.present or not self.require_presence) and not self.await_press
 
     def on_clutch(self, pressed: bool) -> None:
         with self._lock:
@@ -425,11 +464,15 @@ class MTMMapper:
                 self._rearm()
             self.clutched = bool(pressed)
 
-    def reset(self) -> None:
-        """A new lease: forget the reference, the backlog and the jaw (pedal states are kept)."""
+    def reset(self, keep_engaged: bool = False) -> None:
+        """A new lease: forget the reference, the backlog and the jaw (pedal states are kept).
+        Without `keep_engaged` (a lease the operator's presence did not ask for) a present operator
+        must release and press the presence pedal again before anything moves."""
         with self._lock:
             self._rearm()
             self._jaw = None
+            if not keep_engaged and self.present and self.require_presence:
+                self.await_press = True
 
     def _rearm(self) -> None:
         self._ref = None
@@ -443,7 +486,7 @@ class MTMMapper:
 
         `jaw_state`: the actor's current jaw (>= 0 open, < 0 closed) if known, for the catch-up."""
         with self._lock:
-            if self.require_presence and not self.present:
+            if self.require_presence and not self._engaged():
                 return None
             if self._pos is None or now - self._pose_at > self.stale:
                 self._rearm()
@@ -483,7 +526,7 @@ class MTMMapper:
 
     def snapshot(self) -> dict:
         with self._lock:
-            return {"present": self.present, "clutched": self.clutched, "pose_stamp": self._pose_stamp,
+            return {"present": self.present, "engaged": self._engaged(), "clutched": self.clutched, "pose_stamp": self._pose_stamp,
                     "gripper": self._grip, "jaw_engaged": self._jaw_engaged, "rejects": self.rejects.snapshot()}
 
 
@@ -544,7 +587,7 @@ class MTMDevice(Device):
     def _on_payload(self, role, key, payload, decoder, expected) -> None:
         now = time.monotonic()
         if self.layout == "rmw" and key.split("/")[-2] != expected:
-            self.rejects.reject("wrong_type", f"{role} on {key}")
+            self.rejects.reject("wrong_type", f"{role} on {key}: expected {MESSAGE_TYPES[role][0]} ({expected})")
             return
         try:
             msg = decoder(payload)
@@ -617,18 +660,21 @@ class MTMDevice(Device):
                 jaw_state = 1.0 if float(obs[self._jaw_obs]) >= self._jaw_threshold else -1.0
         return self.mapper.action(time.monotonic(), jaw_state)
 
-    def reset(self) -> None:
-        self.mapper.reset()
+    def reset(self, keep_engaged: bool = False) -> None:
+        self.mapper.reset(keep_engaged)
 
     @property
     def engaged(self) -> bool:
-        """The operator is present (console presence pedal / head sensor)."""
-        return bool(self.mapper.snapshot()["present"])
+        """The operator is present (console presence pedal / head sensor) and, after a lease the
+        presence did not ask for, has pressed it afresh (services/teleop/devices.py)."""
+        return self.mapper.engaged
 
     def status(self) -> str:
         """One line for the station's view."""
         m = self.mapper.snapshot()
         pedals = ("present" if m["present"] else "ABSENT") + (", CLUTCH" if m["clutched"] else "")
+        if m["present"] and not m["engaged"]:
+            pedals += " (release and press presence to drive)"
         return f"{self.arm} {self.layout}: {pedals}, {sum(self.received.values())} msgs, {self.rejects.total} rejected"
 
     def close(self) -> None:

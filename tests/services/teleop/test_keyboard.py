@@ -159,7 +159,7 @@ SCRIPT = textwrap.dedent("""
     while time.monotonic() < end:
         a = dev.read(state)
         out.write(("none" if a is None else " ".join("%.1f" % v for v in a)) + "\\n")
-        if dev.mapper.keys and not dev.engaged and dev.mapper.keys >= 4:
+        if dev.mapper.keys and not dev.mapper.engaged and dev.mapper.keys >= 4:
             break
         time.sleep(0.02)
     dev.close()

@@ -271,11 +271,23 @@ def test_reset_starts_from_the_current_state():
     c.grip(60 * DEG)
     c.act()
     c.move(dy=0.003)
-    c.m.reset()  # a new lease: the motion before it is not replayed; pedal states are kept
+    c.m.reset(keep_engaged=True)  # the lease the presence asked for: motion before it is not replayed
+    assert c.m.engaged  # pedal states are kept, the presence carries over
     c.move(dy=0.002)
     assert list(c.act(jaw_state=1.0)) == [0.0, 0.0, 1.0]
     c.move(dy=0.005)
     assert c.act(jaw_state=1.0) == pytest.approx([0.0, 0.1, 1.0])
+    c.m.reset()  # a lease the presence did not ask for: a fresh press is needed
+    assert c.m.present and not c.m.engaged
+    c.move(dy=0.005)
+    assert c.act(jaw_state=1.0) is None
+    c.m.on_presence(True)  # a repeated "pressed" message is no fresh press
+    assert not c.m.engaged and c.act(jaw_state=1.0) is None
+    c.m.on_presence(False)
+    c.m.on_presence(True)  # released and pressed again
+    assert c.m.engaged
+    c.move(dy=0.005)
+    assert list(c.act(jaw_state=1.0)) == [0.0, 0.0, 1.0]  # starts from here
     with pytest.raises(ValueError):
         MTMMapper("pendulum")
 
@@ -407,7 +419,7 @@ def test_mtm_device_over_zenoh(router, layout):
             put("gripper", 60 * DEG)
             assert device.read(GAUZE_OPEN) is None  # no operator presence yet
             put("presence", 1)
-            device.reset()  # the station got its lease
+            device.reset(keep_engaged=True)  # the station got the lease its presence asked for
             assert list(device.read(GAUZE_OPEN)) == [0.0, 0.0, 1.0]  # starts from the current state
             put("pose", dx=-0.02, dy=0.05)  # 2 cm right, 5 cm up
             assert device.read(GAUZE_OPEN) == pytest.approx([0.4, 1.0, 1.0])
