@@ -8,7 +8,10 @@
 1. Waits for the actor's first `state` (to learn its task), builds the device.
 2. Asks `P/supervisor/takeover` for a lease (`takeover` query, `lease_reply` answer), retrying for
    up to `--wait` seconds while no supervisor answers. Refused (or still no answer): prints the
-   reason, exits 2.
+   reason, exits 2. No reply although a supervisor's liveliness token (`P/alive/supervisor/*`) is
+   visible is most likely the router's access list denying our user the query: the reason says so.
+   A person's device (keyboard, joystick, MTM: it has `engaged`) asks only once the operator is
+   engaged, and that engagement carries over into the lease (`Device.reset(keep_engaged=True)`).
 3. Granted: for every new actor state (subscription with a ring channel of 1: only the latest state
    matters) that `StationCore.ready` accepts, reads the device and, if it gives an action, puts a
    `cmd` (reliable, BLOCK, express). Heartbeats every ttl/4 on `P/supervisor/heartbeat`. Controls of
@@ -21,7 +24,11 @@
    (up to 0.5 s) for the state showing the last command executed, releases the lease (`release`
    query) and exits 0. A lost lease (preempted, expired) exits 3. If the actor
    holds (our commands came too late), the station re-engages up to `--reengage` times (release,
-   then a new takeover: a fresh grant); after that it exits 3.
+   then a new takeover: a fresh grant); after that it exits 3. With a person's device the actor
+   holds when the operator lets go ("operator let go"); the station hands it back to the agent
+   after HOLD_GRACE s unless the operator engages again, which takes a fresh lease. If it holds
+   while the operator is still engaged ("our commands came late"), the operator must let go and
+   engage afresh before the next lease.
 """
 from __future__ import annotations
 
@@ -45,6 +52,9 @@ log = logging.getLogger("proctor.teleop")
 EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_LOST = 0, 1, 2, 3
 #: the reason when no supervisor replies to a takeover (retried for up to --wait seconds)
 NO_ANSWER = "no supervisor answered"
+#: the reason when no reply comes although a supervisor is alive: most likely an access-list denial
+DENIED = ("no reply on {key} although the supervisor is alive ({alive}): most likely the router's access list "
+          "denies {who} a query there")
 #: sleep of the control loop when there is nothing to do (the state channel is polled)
 POLL = 0.0005
 #: seconds a held actor stays leased to a person's station, waiting for the operator to re-engage
@@ -131,6 +141,10 @@ class Station:
         self.latest = None  # the latest decoded actor state
         self._read = None  # the state the device last read
         self.summary: dict = {}
+        self.events: list[tuple[float, str]] = []
+        """(wall time, what): takeover (query sent), granted, hold_let_go, hold_late, released"""
+        self._no_answer = False  # the last takeover got no reply at all
+        self._last_read_empty = False  # the device's last read gave no action (no operator input)
         self._stop = threading.Event()
         self._controls: queue.SimpleQueue = queue.SimpleQueue()
 
@@ -206,8 +220,9 @@ class Station:
         if gated and not self._wait_engaged(states, None):
             return EXIT_OK
         give_up = time.monotonic() + self.wait
-        while not self._take_over(session):
-            if core.reason != NO_ANSWER or time.monotonic() >= give_up or self._stop.wait(0.5):
+        # a person's device: the engagement that made us ask carries over into the lease
+        while not self._take_over(session, engaged=gated):
+            if not self._no_answer or time.monotonic() >= give_up or self._stop.wait(0.5):
                 print(f"[attach] refused: {core.reason}", flush=True)
                 return EXIT_REFUSED
         reengaged = 0
@@ -225,14 +240,8 @@ class Station:
                 return EXIT_LOST
             if core.held:
                 if gated:
-                    print("[attach] the actor holds (operator let go); re-engage to take it again", flush=True)
-                    if not self._wait_engaged(states, HOLD_GRACE):
-                        self._release(session)  # hand back to the agent; wait for the operator
-                        print("[attach] released to the agent; waiting for the operator", flush=True)
-                        if not self._wait_engaged(states, end and end - time.monotonic()):
-                            break
-                    else:
-                        self._release(session)
+                    if not self._hand_back_unless_engaged(session, states, end):
+                        break
                 elif reengaged >= self.reengage:
                     print("[attach] the actor holds (commands too late); giving up", flush=True)
                     return EXIT_LOST
@@ -241,7 +250,7 @@ class Station:
                     print(f"[attach] the actor holds (commands too late); re-engaging ({reengaged}/{self.reengage})",
                           flush=True)
                     self._release(session)
-                if not self._take_over(session):
+                if not self._take_over(session, engaged=gated):
                     print(f"[attach] refused: {core.reason}", flush=True)
                     return EXIT_REFUSED
                 continue
@@ -257,6 +266,34 @@ class Station:
                 time.sleep(POLL)
         self._settle(states)
         return EXIT_OK
+
+    def _operator_let_go(self) -> bool:
+        """Whether the operator let go: the device is not engaged or gave no input at its last read."""
+        return not self.device.engaged or self._last_read_empty
+
+    def _hand_back_or_resume_message(self) -> str:
+        """Say why the actor holds under our lease; if the operator did not let go, the next lease
+        needs a fresh engagement (it is not one the operator asked for by engaging)."""
+        if self._operator_let_go():
+            self.events.append((time.time(), "hold_let_go"))
+            return (f"[attach] the actor holds (operator let go); engage again within {HOLD_GRACE:g} s to take it "
+                    "back, else it goes back to the agent")
+        self.events.append((time.time(), "hold_late"))
+        self.device.reset(keep_engaged=False)
+        return ("[attach] the actor holds (our commands came late, the operator is still engaged); "
+                "let go and engage again to take it back")
+
+    def _hand_back_unless_engaged(self, session, states, end) -> bool:
+        """The actor holds under our lease, a person's device: wait up to HOLD_GRACE for the operator
+        to engage (then release, so that the caller takes a fresh lease), else hand the actor back
+        to the agent and wait for the operator. False: the session ends (stopped or its end)."""
+        print(self._hand_back_or_resume_message(), flush=True)
+        if self._wait_engaged(states, HOLD_GRACE):
+            self._release(session)
+            return True
+        self._release(session)
+        print("[attach] released to the agent; waiting for the operator", flush=True)
+        return self._wait_engaged(states, end and end - time.monotonic())
 
     def _wait_engaged(self, states, timeout: float | None) -> bool:
         """Wait (heartbeating any lease held) until the operator engages; False on timeout or stop."""
@@ -294,9 +331,14 @@ class Station:
             time.sleep(0.01)
         return None
 
-    def _take_over(self, session) -> bool:
+    def _take_over(self, session, engaged: bool = False) -> bool:
+        """Ask for the lease; True if granted. `engaged`: the operator's engagement asked for it (it
+        carries over into the lease: `Device.reset(keep_engaged)`)."""
         core = self.core
-        payload = encode("takeover", core.takeover_message())
+        message = core.takeover_message()
+        payload = encode("takeover", message)
+        self._no_answer = False
+        self.events.append((message["sent"], "takeover"))
         try:
             replies = list(session.get(self.keys.takeover, payload=payload, timeout=self.reply_timeout))
         except Exception as exc:
@@ -314,16 +356,33 @@ class Station:
                 continue
             granted = core.on_lease_reply(msg, time.monotonic())
             if granted:
-                self.device.reset()
+                self.device.reset(keep_engaged=engaged)
+                self._last_read_empty = False
+                self.events.append((time.time(), "granted"))
                 print(f"[attach] granted {core.actor_id} epoch {core.epoch} ttl {core.ttl:g} s ({core.reason})",
                       flush=True)
             return granted
         if not replies:
-            core.reason = NO_ANSWER
+            self._no_answer = True
+            core.reason = self._no_answer_reason(session)
         return False
+
+    def _no_answer_reason(self, session) -> str:
+        """NO_ANSWER, or, when a supervisor's liveliness token is visible, the likely access-list denial."""
+        key = self.keys.alive("supervisor", "*")
+        try:
+            alive = [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=1.0) if r.ok is not None]
+        except Exception as exc:  # cannot tell: keep the plain reason
+            log.debug("liveliness query %s failed: %s", key, exc)
+            alive = []
+        if not alive:
+            return NO_ANSWER
+        who = f"user {self.tc.user!r}" if self.tc.user else "this session (no user name)"
+        return DENIED.format(key=self.keys.takeover, alive=", ".join(sorted(alive)), who=who)
 
     def _release(self, session) -> None:
         core = self.core
+        self.events.append((time.time(), "released"))
         payload = encode("release", core.release_message())
         try:
             for reply in session.get(self.keys.release, payload=payload, timeout=self.reply_timeout):
@@ -398,6 +457,7 @@ class Station:
         except Exception as exc:  # a failing device is an absent operator: send nothing, the actor holds
             self.core.rejects.reject("device_error", repr(exc))
             action = None
+        self._last_read_empty = action is None
         if action is None:
             return False
         try:

@@ -255,7 +255,7 @@ class LateDevice(Device):
     def __init__(self, task):
         self.inner, self.resets = ScriptedDevice(task, seed=0), 0
 
-    def reset(self):
+    def reset(self, keep_engaged=False):
         self.resets += 1
         self.inner.reset()
 
@@ -294,8 +294,10 @@ class PersonDevice(Device):
     def __init__(self, task):
         self.inner, self.engaged = ScriptedDevice(task, seed=0), False
 
-    def reset(self):
+    def reset(self, keep_engaged=False):
+        """The contract (services/teleop/devices.py): only the engagement that asked carries over."""
         self.inner.reset()
+        self.engaged = self.engaged and keep_engaged
 
     def read(self, state):
         return self.inner.read(state) if self.engaged else None
