@@ -20,12 +20,22 @@ Control (docs/architecture.md, "Control of an actor")
   pattern: one `servo_*` setpoint per tick). A command is never repeated: if the next one is late the
   actor does not step, and it never replays old commands. If two commands arrive between two ticks
   the newer wins (latest setpoint) and the older is counted as `cmds_superseded`.
-- **Hold (watchdog).** In human mode the watchdog is re-armed by the grant, by every accepted
-  command and by every human step. When more than `deadline` seconds pass since it was last armed
-  (so: no fresh command within the deadline, or a pending command older than the deadline) the
-  actor latches into hold: it stops stepping (the robot does not move), drops any pending command,
-  reports `mode: hold` and rejects further commands of that epoch (`not_human_mode`). Only a fresh
-  grant (a control with a higher epoch: human again, or agent) releases it.
+- **Hold (watchdog).** In human mode the watchdog is armed by the grant and re-armed by every
+  accepted command. When more than `deadline` seconds pass since it was last armed (so: no fresh
+  command within the deadline, or a pending command older than the deadline) the actor latches
+  into hold; a command that arrived early and waits for its step slot (pacing, below) counts from
+  that slot, so it is never late for having been early. The actor then stops stepping (the robot
+  does not move), drops any pending command, reports `mode: hold` and rejects further commands of
+  that epoch (`not_human_mode`). Only a fresh grant (a control with a higher epoch: human again,
+  or agent) releases it.
+- **Pacing (real time where a person is involved).** While a person's station drives (human mode,
+  any station but the supervisor's oracle) or watches (a liveliness token `P/actor/{id}/watch/{station}`,
+  fed in by `on_watch`), env steps are `control_period` apart (the task's 0.05 s), on a grid: a
+  step up to half a period late keeps the next slot where it was, a later one restarts the grid one
+  period on (so two steps are never closer than half a period). Otherwise the actor steps as fast as it is asked (or at `step_rate_hz`).
+- **Frames.** Rendered only while someone subscribes (`set_frame_audience`, from the frame
+  publisher's matching status), at most `frame_rate_hz` and at most one per `frame_every` env steps;
+  a new viewer gets the current image at once.
 - In agent mode every tick is a step with the latest policy: uniform random actions until the first
   weights if `random_until_weights`, else the seeded untrained network. Transitions carry
   `human = True` exactly for steps driven by a station command (Eq. 8) and `policy_version` = the
@@ -47,6 +57,7 @@ import numpy as np
 
 from common.envs import TASKS, make, task_id
 from common.transport import RejectCounter
+from services.supervisor.core import ORACLE
 
 #: `station` of a control/state when nobody holds the actor (docs/protocol.md)
 NO_STATION = "-"
@@ -74,10 +85,15 @@ class ActorConfig:
     """seconds a transition may wait in the outbox before a partial batch is sent"""
     deadline: float = 0.1
     """human mode: seconds without a fresh command before the actor holds"""
-    publish_frames: bool = False
-    """render camera frames (env built with render_mode rgb_array)"""
-    frame_every: int = 10
-    """env steps between frames"""
+    control_period: float = 0.05
+    """seconds per env step while a person is involved (a human station drives, or a station
+    watches): the task's control period; 0 turns pacing off"""
+    publish_frames: bool = True
+    """render and publish camera frames while someone subscribes to them (False: never)"""
+    frame_rate_hz: float = 10.0
+    """at most this many frames per second"""
+    frame_every: int = 1
+    """at least this many env steps between frames"""
     frame_size: int = 128
     """frame height/width in pixels (GauzeRetrieve renders 256 and is subsampled)"""
     max_env_steps: int | None = None
@@ -108,10 +124,18 @@ class ActorConfig:
                 raise ValueError(f"{name} must be a positive number of seconds, got {v}")
         if self.frame_every < 1 or self.frame_size < 8:
             raise ValueError("frame_every must be >= 1 and frame_size >= 8")
+        if not (math.isfinite(self.frame_rate_hz) and self.frame_rate_hz > 0):
+            raise ValueError(f"frame_rate_hz must be positive, got {self.frame_rate_hz}")
+        if not (math.isfinite(self.control_period) and self.control_period >= 0):
+            raise ValueError(f"control_period must be >= 0 seconds (0: off), got {self.control_period}")
         if self.max_env_steps is not None and self.max_env_steps < 0:
             raise ValueError(f"max_env_steps must be >= 0 or None, got {self.max_env_steps}")
         if self.step_rate_hz is not None and not (math.isfinite(self.step_rate_hz) and self.step_rate_hz > 0):
             raise ValueError(f"step_rate_hz must be positive or None, got {self.step_rate_hz}")
+        longest_period = max(self.control_period, 1.0 / self.step_rate_hz if self.step_rate_hz else 0.0)
+        if self.deadline <= longest_period:
+            raise ValueError(f"deadline ({self.deadline} s) must exceed the step period ({longest_period} s:"
+                             " control_period, 1/step_rate_hz): a station answers each step within the deadline")
         if not (math.isfinite(self.state_rate_hz) and self.state_rate_hz > 0):
             raise ValueError(f"state_rate_hz must be positive, got {self.state_rate_hz}")
         if self.episode_steps is not None and self.episode_steps < 1:
@@ -165,6 +189,12 @@ class ActorCore:
         self.pending_action: np.ndarray | None = None  # latest accepted, not yet executed command
         self.pending_seq: int | None = None
 
+        # pacing and frames
+        self.watchers: set[str] = set()  # stations holding a watch token on this actor
+        self.next_step_at = -math.inf  # the next step slot (monotonic seconds)
+        self.frame_audience = False  # someone subscribes to the frames
+        self._last_frame_time: float | None = None
+
         # episode / counters
         self.env_steps = 0
         self.human_steps = 0
@@ -201,6 +231,20 @@ class ActorCore:
     @property
     def pending_transitions(self) -> int:
         return len(self._rows)
+
+    @property
+    def paced(self) -> bool:
+        """Whether a person is involved: a station other than the oracle drives, or one watches."""
+        person_drives = self.control_mode == "human" and self.station != ORACLE
+        return self.cfg.control_period > 0 and (person_drives or bool(self.watchers))
+
+    @property
+    def step_period(self) -> float:
+        """Seconds between env steps now: the control period when paced, else 1/step_rate_hz or 0."""
+        period = self.cfg.control_period if self.paced else 0.0
+        if self.cfg.step_rate_hz:
+            period = max(period, 1.0 / self.cfg.step_rate_hz)
+        return period
 
     # ------------------------------------------------------------------ control
 
@@ -284,8 +328,14 @@ class ActorCore:
             return None
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
+    def _watchdog_reference(self) -> float:
+        """When the watchdog was last armed; for a command waiting for its step slot, that slot."""
+        if self.pending_action is not None:
+            return max(self.armed_at, self.next_step_at)
+        return self.armed_at
+
     def _check_deadline(self, now: float) -> None:
-        if self.control_mode == "human" and not self.held and now - self.armed_at > self.cfg.deadline:
+        if self.control_mode == "human" and not self.held and now - self._watchdog_reference() > self.cfg.deadline:
             self.held = True
             self.pending_action = None
             self.stats["holds"] += 1
@@ -294,7 +344,18 @@ class ActorCore:
         """Seconds until the watchdog fires (human mode, not held), else None."""
         if self.control_mode != "human" or self.held:
             return None
-        return self.armed_at + self.cfg.deadline - now
+        return self._watchdog_reference() + self.cfg.deadline - now
+
+    # ------------------------------------------------------------------ watchers
+
+    def on_watch(self, station: str, present: bool) -> None:
+        """A station's watch token appeared (`present`) or went away. The oracle is no person: ignored."""
+        if station == ORACLE:
+            return
+        if present:
+            self.watchers.add(station)
+        else:
+            self.watchers.discard(station)
 
     # ------------------------------------------------------------------ weights
 
@@ -355,20 +416,33 @@ class ActorCore:
         mode = self.mode
         if mode == "hold":
             return False
+        if now < self.next_step_at:
+            return False  # the next step slot has not come (pacing)
         if mode == "human":
             if self.pending_action is None:
                 return False  # waiting for the station's next command
             action, human = self.pending_action, True
             self.pending_action = None
-            self.armed_at = now
         else:
             if not self.flow_allows(now):
                 self.stats["flow_waits"] += 1
                 return False
             action, human = self._agent_action(), False
         self._step(action, human, now)
+        self._schedule_next_step(now)
         self.flow_used += 1
         return True
+
+    def _schedule_next_step(self, now: float) -> None:
+        """The next slot: on the grid if this step was at most half a period late, else one period on."""
+        period = self.step_period
+        on_time = now - self.next_step_at <= period / 2
+        self.next_step_at = self.next_step_at + period if on_time else now + period
+
+    def step_wait(self, now: float) -> float | None:
+        """Seconds until the next step slot, None if a step may be taken now."""
+        wait = self.next_step_at - now
+        return wait if wait > 0 else None
 
     def _agent_action(self) -> np.ndarray:
         if self.policy is None:
@@ -450,6 +524,8 @@ class ActorCore:
             "episode_return": self.episode_return,
             "last_episode": dict(self.last_episode),
             "last_cmd_seq": -1 if self.last_seq is None else self.last_seq,
+            "step_period": self.step_period,
+            "watchers": len(self.watchers),
         })
         msg = {
             "actor": self.cfg.actor_id, "seq": self.state_seq, "sent": self._wall(), "task": self.task,
@@ -471,10 +547,27 @@ class ActorCore:
         return {"tool_position": [float(v) for v in self.obs[0:3]], "grasped": bool(i.get("grasped", False)),
                 "is_success": bool(i.get("is_success", False)), "gauze_height": float(i.get("gauze_height", 0.0))}
 
-    def frame_due(self) -> bool:
-        if not self.cfg.publish_frames:
-            return False
-        return self._last_frame_step is None or self.env_steps - self._last_frame_step >= self.cfg.frame_every
+    def set_frame_audience(self, matching: bool) -> None:
+        """Whether anyone subscribes to the frames (the frame publisher's matching status)."""
+        matching = bool(matching) and self.cfg.publish_frames
+        if matching and not self.frame_audience:
+            self._last_frame_step = self._last_frame_time = None  # a new viewer gets the image at once
+        self.frame_audience = matching
+
+    def frame_wait(self, now: float) -> float | None:
+        """Seconds until a frame is due (0.0: now); None while frames are off, nobody looks, or the
+        actor has not stepped `frame_every` times since the last frame."""
+        if not self.frame_audience:
+            return None
+        if self._last_frame_step is not None and self.env_steps - self._last_frame_step < self.cfg.frame_every:
+            return None
+        if self._last_frame_time is None:
+            return 0.0
+        return max(0.0, self._last_frame_time + 1.0 / self.cfg.frame_rate_hz - now)
+
+    def frame_due(self, now: float) -> bool:
+        """Whether to render and publish a frame now (see `frame_wait`)."""
+        return self.frame_wait(now) == 0.0
 
     def frame_message(self, now: float) -> dict | None:
         """A `frame` message of the camera image (None unless `publish_frames`)."""
@@ -487,7 +580,8 @@ class ActorCore:
         msg = {"actor": self.cfg.actor_id, "seq": self.frame_seq, "sent": self._wall(),
                "image": np.ascontiguousarray(image[:, :, :3])}
         self.frame_seq += 1
-        self._last_frame_step = self.env_steps
+        self.stats["frames"] += 1
+        self._last_frame_step, self._last_frame_time = self.env_steps, now
         return msg
 
     def close(self) -> None:

@@ -1,17 +1,23 @@
 """`proctor actor`: the Zenoh shell around `ActorCore` (docs/architecture.md).
 
 One session, one thread of logic. Zenoh callbacks on `P/actor/{id}/control` and `P/actor/{id}/cmd`
-only copy the payload into a thread-safe inbox (they never touch the core or call zenoh); the main
-loop drains the inbox into the core in arrival order, polls the weights ring channel, ticks, and
-publishes:
+(and the watch tokens and the frame publisher's matching listener) only copy what they got into a
+thread-safe inbox (they never touch the core or call zenoh); the main loop drains the inbox into
+the core in arrival order, polls the weights ring channel, ticks, and publishes:
 
 - `P/actor/{id}/transitions`: reliable, congestion control BLOCK (every batch `drain` returns);
 - `P/actor/{id}/state`: after every human step (the station answers each one with a command), on
   every change of mode/epoch, at most `state_rate_hz` while the agent steps, and every
   `STATE_IDLE_PERIOD` while waiting or holding; latest-value data, so congestion control DROP (a
   lost state costs at most one command, and then the actor holds: the safe failure);
-- `P/actor/{id}/frame` with `--frames`;
+- `P/actor/{id}/frame`: the publisher is always declared (unless `--frames off`); frames are
+  rendered and put only while it has matching subscribers (a station's `--view`, a viewer), at most
+  `--frame-rate` per second;
 - liveliness token `P/alive/actor/{id}`.
+
+Real time: a liveliness subscriber (with history) on `P/actor/{id}/watch/*` tells the core which
+stations watch; while one does, or a person's station drives, the core paces env steps at
+`--control-period` (0.05 s; 0: off). Unwatched actors and the oracle step as fast as before.
 
 Weights: a ring channel of 1 on `P/learner/weights` plus a background thread that queries the
 learner's queryable until some weights are loaded (retrying with back-off); meanwhile the actor
@@ -62,8 +68,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-env-steps", type=int, default=None, help="exit 0 after this many env steps")
     parser.add_argument("--step-rate", type=float, default=None, help="env steps per second (default: as fast as possible)")
     parser.add_argument("--episode-steps", type=int, default=None, help="episode length override")
-    parser.add_argument("--frames", action="store_true", help="publish camera frames on P/actor/{id}/frame")
-    parser.add_argument("--frame-every", type=int, default=10, help="env steps between frames (10)")
+    parser.add_argument("--control-period", type=float,
+                        default=float(env.get("PROCTOR_CONTROL_PERIOD") or 0.05),
+                        help="seconds per env step while a person's station drives or watches this actor; "
+                             "0: no pacing (env PROCTOR_CONTROL_PERIOD; 0.05)")
+    parser.add_argument("--frames", nargs="?", const="on", choices=("on", "off"),
+                        default=env.get("PROCTOR_FRAMES") or "on",
+                        help="on: render and publish camera frames on P/actor/{id}/frame while someone "
+                             "subscribes; off: never (env PROCTOR_FRAMES; on)")
+    parser.add_argument("--frame-rate", type=float, default=float(env.get("PROCTOR_FRAME_RATE") or 10.0),
+                        help="at most this many frames per second (env PROCTOR_FRAME_RATE; 10)")
+    parser.add_argument("--frame-every", type=int, default=1, help="at least this many env steps between frames (1)")
     parser.add_argument("--state-rate", type=float, default=100.0, help="max state messages/s in agent mode (100)")
     parser.add_argument("--flow-control", action="store_true",
                         help="take agent steps only within the learner's flow credit (P/learner/flow)")
@@ -74,8 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
     cfg = ActorConfig(
         actor_id=args.actor_id, task=args.task, seed=args.seed, batch_size=args.batch_size,
-        max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames,
-        frame_every=args.frame_every, max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
+        max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames == "on",
+        frame_every=args.frame_every, frame_rate_hz=args.frame_rate, control_period=args.control_period, max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
         random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
         episode_steps=args.episode_steps, flow_control=args.flow_control,
     )
@@ -108,6 +123,7 @@ class ActorService:
         self._stop = threading.Event()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._have_weights = threading.Event()
+        self._frame_pub = None
         self.ready = threading.Event()
         """set once the session and every declaration are up (tests wait on it)"""
 
@@ -150,9 +166,12 @@ class ActorService:
                     k.state(me), congestion_control=zenoh.CongestionControl.DROP,
                     priority=zenoh.Priority.INTERACTIVE_HIGH, express=True),
             }
+            session.liveliness().declare_subscriber(k.watch(me), self._on_watch_token, history=True)
             if cfg.publish_frames:
-                pubs["frame"] = session.declare_publisher(
+                pubs["frame"] = self._frame_pub = session.declare_publisher(
                     k.frame(me), congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW)
+                self._frame_pub.declare_matching_listener(lambda _status: self._inbox.put(("frame_audience", b"")))
+                self._inbox.put(("frame_audience", b""))  # the status at declaration
             token = session.liveliness().declare_token(k.alive("actor", me))
             fetcher = threading.Thread(target=self._fetch_weights, args=(session,), name=f"{me}-weights", daemon=True)
             fetcher.start()
@@ -180,9 +199,7 @@ class ActorService:
         return 0
 
     def _loop(self, core: ActorCore, weights_sub, pubs) -> None:
-        period = 1.0 / self.cfg.step_rate_hz if self.cfg.step_rate_hz else 0.0
         state_period = 1.0 / self.cfg.state_rate_hz
-        next_step = time.monotonic()
         last_state, last_key = -math.inf, None
         while not self._stop.is_set():
             self._drain_inbox(core)
@@ -190,11 +207,7 @@ class ActorService:
             if core.finished:
                 break
             now = time.monotonic()
-            stepped = False
-            if now >= next_step:
-                stepped = core.tick(now)
-                if stepped and period:
-                    next_step = max(next_step + period, now - period)  # catch up, but never burst
+            stepped = core.tick(now)  # False before the next step slot (core.step_wait)
             for msg in core.drain(now):
                 pubs["transitions"].put(encode("transitions", msg))
             key = (core.mode, core.epoch, core.station)
@@ -203,18 +216,27 @@ class ActorService:
                     or now - last_state >= STATE_IDLE_PERIOD):
                 pubs["state"].put(encode("state", core.state_message(now)))
                 last_state, last_key = now, (core.mode, core.epoch, core.station)
-            if stepped and "frame" in pubs and core.frame_due():
+            if "frame" in pubs and core.frame_due(now):
                 pubs["frame"].put(encode("frame", core.frame_message(now)))
             if not stepped:
-                waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
-                if period and (core.mode == "agent" or core.pending_action is not None):
-                    waits.append(next_step - now)  # the next step slot
-                for w in (core.watchdog_remaining(now), core.batch_wait(now)):
-                    if w is not None:
-                        waits.append(w)
-                self._wait(core, max(0.0, min(waits)))
+                self._wait(core, self._idle_time(core, now, last_state))
+
+    def _idle_time(self, core: ActorCore, now: float, last_state: float) -> float:
+        """Seconds the loop may sleep: until the next step slot, watchdog, batch, frame or state is due."""
+        waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
+        if core.mode == "agent" or core.pending_action is not None:
+            waits.append(core.step_wait(now))  # the next step slot
+        waits += [core.watchdog_remaining(now), core.batch_wait(now), core.frame_wait(now)]
+        return max(0.0, min(w for w in waits if w is not None))
 
     # ------------------------------------------------------------------ inputs
+
+    def _on_watch_token(self, sample) -> None:
+        """Liveliness callback on P/actor/{id}/watch/*: only queues (station, present)."""
+        import zenoh
+
+        station = str(sample.key_expr).rsplit("/", 1)[-1]
+        self._inbox.put(("watch", (station, sample.kind == zenoh.SampleKind.PUT)))
 
     def _wait(self, core: ActorCore, timeout: float) -> None:
         """Sleep up to `timeout`, waking for the first control/cmd (handled at once)."""
@@ -254,6 +276,13 @@ class ActorService:
                 core.rejects.reject("malformed_flow", str(exc))
         elif kind == "weights":  # a reply of the start-up query
             self._load_weights(core, payload)
+        elif kind == "watch":
+            station, present = payload
+            core.on_watch(station, present)
+            log.info("actor %s: station %s %s watching (%d watch)", self.cfg.actor_id, station,
+                     "is" if present else "stopped", len(core.watchers))
+        elif kind == "frame_audience":  # the matching status changed: read it here, not in the callback
+            core.set_frame_audience(self._frame_pub.matching_status.matching)
 
     def _poll_weights(self, core: ActorCore, weights_sub) -> None:
         sample = weights_sub.try_recv()

@@ -1,9 +1,11 @@
-"""ActorCore with explicit times: control acceptance, command rejections, hold, flags, batching, weights."""
+"""ActorCore with explicit times: control acceptance, command rejections, hold, flags, batching, weights,
+pacing while a person is involved, frames only for an audience."""
 import numpy as np
 import pytest
 
 from common.protocol import decode, encode
 from services.actor.core import NO_STATION, ActorConfig, ActorCore
+from services.supervisor.core import ORACLE
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -11,7 +13,8 @@ ACTOR = "a1"
 
 
 def make_core(**kw) -> ActorCore:
-    kw = {"actor_id": ACTOR, "task": "active_track", "seed": 3, "deadline": 0.1, **kw}
+    """A core; without pacing unless `control_period` is given (the control tests tick at will)."""
+    kw = {"actor_id": ACTOR, "task": "active_track", "seed": 3, "deadline": 0.1, "control_period": 0.0, **kw}
     return ActorCore(ActorConfig(**kw), wall_clock=lambda: 1000.0)
 
 
@@ -301,14 +304,16 @@ def test_state_message_fields_are_valid_on_the_wire():
 
 
 def test_gauze_state_info_and_frames():
-    core = make_core(task="gauze_retrieve", publish_frames=True, frame_every=2)
-    assert core.frame_due()
+    core = make_core(task="gauze_retrieve", publish_frames=True, frame_every=2, frame_rate_hz=1000)
+    assert not core.frame_due(0.0)  # nobody looks
+    core.set_frame_audience(True)
+    assert core.frame_due(0.0)
     f = decode("frame", encode("frame", core.frame_message(0.0)))
     assert f["image"].shape == (128, 128, 3) and f["image"].dtype == np.uint8
     core.tick(0.0)
-    assert not core.frame_due()
+    assert not core.frame_due(0.005)
     core.tick(0.01)
-    assert core.frame_due()
+    assert core.frame_due(0.01)
     info = decode("state", encode("state", core.state_message(0.0)))["info"]
     assert set(info) >= {"tool_position", "grasped", "is_success"} and len(info["tool_position"]) == 3
     core.close()
@@ -330,3 +335,141 @@ def test_replicas_with_one_seed_differ_but_are_reproducible():
     assert not np.array_equal(a[0], b[0]) and a[1] != b[1]
     np.testing.assert_array_equal(a[0], a2[0])
     assert a[1] == a2[1]
+
+
+# --------------------------------------------------------------------------- pacing
+
+
+def drive(core, t0, n, lead=0.005, station="s1", timeout=5.0):
+    """A station answering each step `lead` s later with a command; the clock runs in 1 ms ticks.
+    Returns the step times."""
+    times, seq, t, cmd_at = [], 0, t0, t0
+    while len(times) < n and t < t0 + timeout:
+        if cmd_at is not None and t >= cmd_at:
+            core.on_cmd(cmd(seq, station=station), t)
+            seq, cmd_at = seq + 1, None
+        if core.tick(t):
+            times.append(t)
+            cmd_at = round(t + lead, 6)
+        t = round(t + 0.001, 6)
+    return times
+
+
+def test_a_person_driving_is_paced_at_the_control_period():
+    core = make_core(control_period=0.05)
+    assert not core.paced and core.step_period == 0.0
+    core.on_control(control(station="s1"), 0.0)
+    assert core.paced and core.step_period == 0.05
+    times = drive(core, 0.0, 20)
+    assert len(times) == 20 and core.mode == "human"
+    np.testing.assert_allclose(np.diff(times), 0.05, atol=0.0011)
+    assert core.stats["holds"] == 0
+
+
+def test_the_oracle_is_not_paced_unless_a_station_watches():
+    core = make_core(control_period=0.05)
+    core.on_control(control(station=ORACLE), 0.0)
+    assert not core.paced
+    times = drive(core, 0.0, 20, station=ORACLE)
+    assert len(times) == 20 and times[-1] < 0.2  # a step as soon as each command arrives (5 ms)
+    core.on_watch("s9", True)
+    assert core.paced
+    core.on_watch(ORACLE, True)  # the oracle watching is no person
+    core.on_watch("s9", False)
+    assert not core.paced and core.watchers == set()
+
+
+def test_agent_mode_is_paced_while_watched_only():
+    core = make_core(control_period=0.05)
+    assert all(core.tick(0.001 * i) for i in range(10))  # unwatched: as fast as asked
+    core.on_watch("s1", True)
+    steps = [t for t in (0.01 + 0.001 * i for i in range(200)) if core.tick(round(t, 6))]
+    assert len(steps) == 4 and steps[0] == 0.01  # 0.01 .. 0.21: at 0.05 s from the first
+    np.testing.assert_allclose(np.diff(steps), 0.05, atol=0.0011)
+    assert decode("state", encode("state", core.state_message(0.3)))["info"]["step_period"] == 0.05
+    core.on_watch("s1", False)
+    t = steps[-1] + 0.05
+    assert core.tick(t) and core.tick(t + 0.001) and core.tick(t + 0.002)
+
+
+def test_zero_control_period_turns_pacing_off():
+    core = make_core(control_period=0.0)
+    core.on_watch("s1", True)
+    core.on_control(control(station="s1"), 0.0)
+    assert not core.paced and len(drive(core, 0.0, 20)) == 20
+
+
+def test_an_early_command_waits_for_its_slot_and_is_not_late():
+    core = make_core(control_period=0.05, deadline=0.06)
+    core.on_control(control(), 0.0)
+    core.on_cmd(cmd(0), 0.001)
+    assert core.tick(0.001)  # next slot 0.051
+    core.on_cmd(cmd(1), 0.002)
+    assert not core.tick(0.03)  # early: it waits for its slot
+    assert core.step_wait(0.03) == pytest.approx(0.021)
+    assert core.tick(0.0511) and core.env_steps == 2  # 49 ms after it came: executed, not late
+    core.on_cmd(cmd(2), 0.0515)
+    # a pending command counts from its slot (0.101), not from its arrival
+    assert core.watchdog_remaining(0.1) == pytest.approx(0.061)
+    assert core.mode == "human" and core.tick(0.1011) and core.env_steps == 3 and core.stats["holds"] == 0
+
+
+def test_paced_hold_within_deadline_after_the_last_command():
+    core = make_core(control_period=0.05, deadline=0.1)
+    core.on_control(control(), 0.0)
+    times = drive(core, 0.0, 10)
+    last_cmd = times[-1] + 0.005  # the operator's last command, then nothing
+    assert core.on_cmd(cmd(10), last_cmd)
+    assert not core.tick(last_cmd + 0.044)
+    assert core.tick(last_cmd + 0.0451) and core.env_steps == 11  # executed in its slot
+    assert core.watchdog_remaining(last_cmd + 0.05) == pytest.approx(0.05)
+    assert core.state_message(last_cmd + 0.099)["mode"] == "human"
+    assert core.state_message(last_cmd + 0.101)["mode"] == "hold"
+
+
+def test_deadline_must_exceed_the_step_period():
+    with pytest.raises(ValueError, match="deadline"):
+        ActorConfig(deadline=0.05, control_period=0.05)
+    with pytest.raises(ValueError, match="deadline"):
+        ActorConfig(deadline=0.1, control_period=0.0, step_rate_hz=5)
+    with pytest.raises(ValueError, match="control_period"):
+        ActorConfig(control_period=-1.0)
+    ActorConfig(deadline=0.05, control_period=0.0)
+
+
+# --------------------------------------------------------------------------- frames
+
+
+def test_frames_only_for_an_audience_at_a_bounded_rate():
+    core = make_core(frame_rate_hz=10.0)
+    rendered = []
+    for i in range(300):  # 3 s of agent steps every 10 ms; a viewer during [1 s, 2 s)
+        t = round(0.01 * i, 6)
+        core.set_frame_audience(1.0 <= t < 2.0)
+        core.tick(t)
+        if core.frame_due(t):
+            rendered.append(t)
+            core.frame_message(t)
+    assert core.stats["frames"] == len(rendered) and 9 <= len(rendered) <= 10
+    assert rendered[0] == 1.0 and rendered[-1] < 2.0  # none before the viewer came or after it left
+    assert np.diff(rendered).min() >= 0.1 - 1e-9  # at most 10 Hz, although the actor steps at 100 Hz
+
+
+def test_frames_forced_off_never_render():
+    core = make_core(publish_frames=False)
+    core.set_frame_audience(True)
+    core.tick(0.0)
+    assert not core.frame_due(1.0) and core.frame_wait(1.0) is None
+    assert core.frame_message(1.0) is None and core.stats["frames"] == 0
+
+
+def test_a_new_viewer_gets_the_current_image_while_the_actor_does_not_step():
+    core = make_core(frame_every=1)
+    core.on_control(control(mode="hold", epoch=1), 0.0)
+    core.set_frame_audience(True)
+    assert core.frame_due(0.0)
+    core.frame_message(0.0)
+    assert not core.frame_due(5.0)  # nothing moved: no new frame
+    core.set_frame_audience(False)
+    core.set_frame_audience(True)
+    assert core.frame_due(5.0)
