@@ -47,6 +47,9 @@ class EvaluatorConfig:
     """episode i of every evaluation is reset with seed seed_base + i (as in proctor train)"""
     min_interval: float = 0.0
     """at least this many seconds between the starts of two evaluations"""
+    every_env_steps: int | None = None
+    """evaluate only versions that reach the next multiple of this many trained env steps (the
+    paper's schedule: every 100 / 1,000 steps); None: every newer version"""
     until_env_steps: int | None = None
     """exit once a version trained on at least this many env steps is evaluated (None: run until stopped)"""
     run_dir: str | None = None
@@ -72,6 +75,8 @@ class EvaluatorConfig:
             problems.append(f"episodes must be >= 1, got {cfg.episodes}")
         if cfg.episode_steps < 0:
             problems.append(f"episode_steps must be >= 0, got {cfg.episode_steps}")
+        if cfg.every_env_steps is not None and cfg.every_env_steps < 1:
+            problems.append(f"every_env_steps must be >= 1 or None, got {cfg.every_env_steps}")
         if not (cfg.min_interval >= 0 and math.isfinite(cfg.min_interval)):
             problems.append(f"min_interval must be >= 0, got {cfg.min_interval}")
         if problems:
@@ -116,7 +121,7 @@ class EvaluatorCore:
                                               f"task {self.config.task} needs {self.obs_dim}x{self.act_dim}")
             return False
         newest = max(self.evaluated_version, self.pending["version"] if self.pending else -1)
-        if msg["version"] <= newest:
+        if msg["version"] <= newest or int(msg["env_steps"]) < self.next_boundary:
             self.ignored += 1
             return False
         if self.pending is not None:
@@ -134,6 +139,15 @@ class EvaluatorCore:
 
     def reject(self, reason: str, detail: str = "") -> None:
         self.rejects.reject(reason, detail)
+
+    @property
+    def next_boundary(self) -> int:
+        """The fewest trained env steps a version needs to be evaluated (`every_env_steps`)."""
+        every = self.config.every_env_steps
+        if every is None:
+            return 0
+        done = max((int(r["env_steps"]) for r in self.rows), default=0)
+        return (done // every + 1) * every
 
     # ------------------------------------------------------------------ evaluation
 

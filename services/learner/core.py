@@ -307,6 +307,23 @@ class LearnerService:
         self._mark_rate(time.monotonic() if now is None else now)
         return done
 
+    def train(self, now: float | None = None, max_updates: int | None = None) -> bool:
+        """Do owed updates up to the next weights boundary (every `weights_every` updates) and at
+        most `max_updates`; True when a weights broadcast is due: a boundary was reached, or the
+        replay has just become ready and no weights were sent yet (actors then leave random actions).
+
+        Both topologies call this after ingesting, so weights go out at the same updates in each.
+        """
+        owed = self.updates_due()
+        if owed:
+            every = self.config.weights_every
+            n = min(owed, every - self.learner.updates % every)
+            if max_updates is not None:
+                n = min(n, max_updates)
+            if self.step(n, now) and self.learner.updates % every == 0:
+                return True
+        return self.learner.ready and self.last_weights_version < 0
+
     def _mark_rate(self, now: float) -> None:
         if self._rate_mark is None:
             self._rate_mark = (now, self.learner.updates)

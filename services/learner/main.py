@@ -190,13 +190,8 @@ def run(args, stop: threading.Event | None = None) -> int:
                 for _ in range(len(inbox)):
                     service.on_transitions(inbox.popleft())
                 owed = service.updates_due()
-                if owed:
-                    room = cfg.weights_every - service.learner.updates % cfg.weights_every
-                    service.step(min(owed, args.update_chunk, room), time.monotonic())
-                    if service.learner.updates % cfg.weights_every == 0:
-                        broadcast()
-                if service.learner.ready and service.last_weights_version < 0:
-                    broadcast()  # training has started: actors switch from random actions to the policy
+                if service.train(time.monotonic(), args.update_chunk):
+                    broadcast()  # a weights boundary, or training has started (actors leave random actions)
                 now = time.monotonic()
                 publish_flow(now)
                 if now >= next_stats:
