@@ -12,6 +12,21 @@ Intervention events (docs/protocol.md): `start` (grant), `released` (by the hold
 (a human took over from the oracle), `expired` (TTL), `end` (the oracle's lease ended because the
 budget is spent); `steps` = intervention steps counted under the lease.
 
+The paper's protocol (`common.interventions.InterventionSchedule`, over the total env steps of all
+actors): an oracle lease starts only inside the window and below the allowance curve; it ends at
+once (event `end`) when the window closes or the whole budget is spent.
+
+Durable state (docs/architecture.md, "Supervisor"): with a `run_dir`, the budget, used steps, every
+actor's epoch and env-step counters, the current leases and the intervention log live in two
+append-only, fsynced JSON-lines files, `supervisor-state.jsonl` (snapshots) and
+`interventions.jsonl` (events). A snapshot is written before any call that changed an epoch or a
+lease returns (so before its control can be published: an epoch is persisted before it is granted),
+with the events of that change in it, and then the events go to the log; counting checkpoints are
+written at most every `checkpoint_every` seconds while steps are counted. On start the supervisor
+restores the last snapshot, appends to the log any of its events the log lacks (a kill between the
+two writes), ends every lease held before the restart (event `expired`) and moves every actor to a
+new epoch above anything granted before.
+
 Every method takes `now` (monotonic seconds) so tests drive it deterministically; `sent` stamps
 come from `wall()` (wall clock by default, comparable across processes). Not thread-safe: the
 shell serialises calls with one lock.
@@ -19,6 +34,7 @@ shell serialises calls with one lock.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -34,6 +50,14 @@ ORACLE = "oracle"
 NO_STATION = "-"
 #: Station ids a network request may not claim.
 RESERVED_STATIONS = (ORACLE, NO_STATION)
+#: Files of the durable state in the run directory (docs/architecture.md, "Supervisor").
+STATE_FILE = "supervisor-state.jsonl"
+LOG_FILE = "interventions.jsonl"
+STATE_FORMAT = 1
+#: Intervention events that end a lease.
+END_EVENTS = ("released", "preempted", "expired", "end")
+
+log = logging.getLogger("proctor.supervisor")
 
 
 @dataclass
@@ -53,9 +77,12 @@ class SupervisorConfig:
     stations: tuple[str, ...] | None = None
     """allow-list of station ids (optional); when set, unknown stations are refused"""
     run_dir: str | None = None
-    """where interventions.jsonl and config.json go (optional)"""
+    """where the durable state (supervisor-state.jsonl, interventions.jsonl) and config.json go;
+    restored from there on start (optional: without it nothing survives a restart)"""
     republish: float = 0.5
     """seconds between republishes of every actor's control and of the lease table"""
+    checkpoint_every: float = 0.5
+    """at most this many seconds between counting checkpoints of the durable state while steps count"""
 
     def __post_init__(self):
         if not self.ttl > 0:
@@ -97,6 +124,130 @@ class ActorRecord:
     last_human_steps: int | None = None
     last_state: dict | None = field(default=None, repr=False)
     last_state_time: float | None = None
+    ended: Lease | None = None
+    """the actor's last ended lease: human steps the actor reports after its end (taken before it
+    heard of the end, or before a supervisor restart) are counted against its kind"""
+
+
+def _lease_to_json(lease: Lease | None) -> dict | None:
+    if lease is None:
+        return None
+    return {"station": lease.station, "kind": lease.kind, "epoch": lease.epoch, "steps": lease.steps}
+
+
+def _lease_from_json(actor: str, d: dict | None) -> Lease | None:
+    if d is None:
+        return None
+    return Lease(actor, str(d["station"]), str(d["kind"]), int(d["epoch"]), granted=0.0, expires=0.0,
+                 steps=int(d.get("steps", 0)))
+
+
+def read_jsonl(path: Path) -> tuple[list[dict], int]:
+    """(the JSON objects of the complete lines of `path`, the number of lines that did not parse)."""
+    if not path.exists():
+        return [], 0
+    rows, bad = [], 0
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            bad += 1
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+        else:
+            bad += 1
+    return rows, bad
+
+
+def cut_torn_tail(path: Path) -> int:
+    """Drop a last line without its newline (a write cut short); returns the bytes dropped."""
+    if not path.exists():
+        return 0
+    data = path.read_bytes()
+    keep = data.rfind(b"\n") + 1
+    if keep == len(data):
+        return 0
+    with open(path, "r+b") as f:
+        f.truncate(keep)
+        f.flush()
+        os.fsync(f.fileno())
+    return len(data) - keep
+
+
+class Journal:
+    """The supervisor's durable state on disk: snapshots and the intervention log (module docstring).
+
+    `write(snapshot, events)` appends the snapshot (with the events in it) to `supervisor-state.jsonl`
+    and fsyncs, then appends the events to `interventions.jsonl` and fsyncs. On open, a torn last
+    line is cut from both, `snapshot` is the last complete snapshot (None if none) and `events` the
+    log, completed with the last snapshot's events it lacks. The state file is compacted to its last
+    snapshot (atomically) every `compact_after` snapshots.
+    """
+
+    def __init__(self, run_dir: str, compact_after: int = 10_000):
+        self.dir = Path(run_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.state_path, self.log_path = self.dir / STATE_FILE, self.dir / LOG_FILE
+        self.compact_after = int(compact_after)
+        self.torn_bytes = cut_torn_tail(self.state_path) + cut_torn_tail(self.log_path)
+        snapshots, bad_state = read_jsonl(self.state_path)
+        self.events, bad_log = read_jsonl(self.log_path)
+        self.bad_lines = bad_state + bad_log
+        snapshots = [r for r in snapshots if r.get("format") == STATE_FORMAT]
+        self.snapshot = snapshots[-1] if snapshots else None
+        self._records = len(snapshots)
+        self._state = open(self.state_path, "a")
+        self._log = open(self.log_path, "a")
+        self.recovered = self._recover_log()
+
+    def _recover_log(self) -> list[dict]:
+        """Append the last snapshot's events that the log lacks (killed between the two writes)."""
+        if self.snapshot is None:
+            return []
+        missing = int(self.snapshot["events"]) - len(self.events)
+        pending = list(self.snapshot.get("pending", []))
+        if missing <= 0 or missing > len(pending):
+            return []
+        lost = pending[-missing:]
+        self._append(self._log, lost)
+        self.events += lost
+        return lost
+
+    def write(self, snapshot: dict, events: list[dict]) -> None:
+        self._append(self._state, [{**snapshot, "pending": events}])
+        if events:
+            self._append(self._log, events)
+            self.events += events
+        self._records += 1
+        if self._records >= self.compact_after:
+            self._compact({**snapshot, "pending": []})
+
+    @staticmethod
+    def _append(f, rows: list[dict]) -> None:
+        f.write("".join(json.dumps(r) + "\n" for r in rows))
+        f.flush()
+        os.fsync(f.fileno())
+
+    def _compact(self, snapshot: dict) -> None:
+        tmp = self.state_path.with_suffix(".tmp")
+        with open(tmp, "w") as f:
+            self._append(f, [snapshot])
+        self._state.close()
+        os.replace(tmp, self.state_path)
+        fd = os.open(self.dir, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        self._state = open(self.state_path, "a")
+        self._records = 1
+
+    def close(self) -> None:
+        for f in (self._state, self._log):
+            f.close()
 
 
 class Supervisor:
@@ -114,22 +265,142 @@ class Supervisor:
         self.stale_heartbeats = 0
         self.events: list[dict] = []
         """intervention events not yet taken by `pop_events()` (the shell publishes them)"""
-        self._log = None
-        if self.config.run_dir:
-            Path(self.config.run_dir).mkdir(parents=True, exist_ok=True)
-            self._log = open(os.path.join(self.config.run_dir, "interventions.jsonl"), "a", buffering=1)
+        self._unsaved: list[dict] = []  # events of the change under way, not yet in the journal
+        self._must_save = False  # an epoch or a lease changed: save before the call returns
+        self._counted = False  # steps counted since the last snapshot
+        self._last_save: float | None = None
+        self.saves = 0
+        self.restored: dict | None = None
+        """what `restore()` found (None: a fresh run directory, or no run_dir)"""
         for a in self.config.actors or ():
             self.actors[a] = ActorRecord(a)
+        self.journal = Journal(self.config.run_dir) if self.config.run_dir else None
+        if self.journal is not None:
+            self.restore()
 
     def close(self) -> None:
-        if self._log is not None:
-            self._log.close()
-            self._log = None
+        """Write a last checkpoint and close the journal."""
+        if self.journal is not None:
+            self._save(None)
+            self.journal.close()
+            self.journal = None
+
+    # ------------------------------------------------------------------ durable state
+
+    def durable_state(self) -> dict:
+        """The snapshot of what must survive a restart (docs/architecture.md, "Supervisor")."""
+        logged = len(self.journal.events) if self.journal else 0
+        return {
+            "format": STATE_FORMAT, "sent": self.wall(),
+            "budget": self.schedule.budget, "total_steps": self.schedule.total_steps, "window": self.schedule.window,
+            "used": self.used, "used_by_kind": dict(self.used_by_kind),
+            "events": logged + len(self._unsaved),
+            "actors": {a: {"epoch": r.epoch, "env_steps": r.env_steps, "last_env_steps": r.last_env_steps,
+                           "last_human_steps": r.last_human_steps, "lease": _lease_to_json(r.lease),
+                           "ended": _lease_to_json(r.ended)}
+                       for a, r in self.actors.items()},
+        }
+
+    def checkpoint(self, now: float) -> bool:
+        """Save if an epoch or lease changed, or if steps were counted `checkpoint_every` s after the
+        last save; True if it saved. The mutating methods call it; the shell calls it every tick."""
+        if self.journal is None:
+            self.events += self._unsaved
+            self._unsaved, self._must_save, self._counted = [], False, False
+            return False
+        due = self._counted and (self._last_save is None or now - self._last_save >= self.config.checkpoint_every)
+        if not (self._must_save or self._unsaved or due):
+            return False
+        self._save(now)
+        return True
+
+    def _save(self, now: float | None) -> None:
+        snapshot = self.durable_state()
+        events, self._unsaved = self._unsaved, []
+        self.journal.write(snapshot, events)
+        self.events += events  # published only once durable
+        self._must_save = self._counted = False
+        if now is not None:
+            self._last_save = now
+        self.saves += 1
+
+    def restore(self) -> dict | None:
+        """Load the journal, end the leases held before the restart and move every actor to a new
+        epoch above any granted before; saved before returning. None for a fresh run directory."""
+        j = self.journal
+        if j.snapshot is None and not j.events:
+            return None
+        if j.snapshot is not None:
+            self._load_snapshot(j.snapshot)
+        else:  # a log written before the snapshots existed: what it says
+            self._load_log_totals(j.events)
+        self._apply_log(j.events)
+        ended = []
+        for rec in self.actors.values():
+            if rec.lease is not None:
+                ended.append(_lease_to_json(rec.lease) | {"actor": rec.actor})
+                self._end(rec, "expired", 0.0, "supervisor restarted; lease held before the restart ended")
+            else:
+                self._bump(rec, "agent", "supervisor restarted")
+        self.restored = {"used": self.used, "used_by_kind": dict(self.used_by_kind),
+                         "total_env_steps": self.total_env_steps, "epochs": {a: r.epoch for a, r in self.actors.items()},
+                         "ended_leases": ended, "recovered_events": len(j.recovered), "bad_lines": j.bad_lines,
+                         "torn_bytes": j.torn_bytes, "from_snapshot": j.snapshot is not None}
+        if j.snapshot is not None and j.snapshot.get("budget") != self.schedule.budget:
+            log.warning("restored used steps %d of a run with budget %s; the budget is now %d",
+                        self.used, j.snapshot.get("budget"), self.schedule.budget)
+        self._save(None)
+        return self.restored
+
+    def _load_snapshot(self, snap: dict) -> None:
+        self.used = int(snap["used"])
+        for k, v in snap.get("used_by_kind", {}).items():
+            self.used_by_kind[k] = int(v)
+        for actor, d in snap["actors"].items():
+            rec = self.actors.setdefault(actor, ActorRecord(actor))
+            rec.epoch = int(d["epoch"])
+            rec.env_steps = int(d["env_steps"])
+            rec.last_env_steps = None if d["last_env_steps"] is None else int(d["last_env_steps"])
+            rec.last_human_steps = None if d["last_human_steps"] is None else int(d["last_human_steps"])
+            rec.lease = _lease_from_json(actor, d["lease"])
+            rec.ended = _lease_from_json(actor, d["ended"])
+
+    def _load_log_totals(self, events: list[dict]) -> None:
+        """Used steps from the log alone: the steps of every ended lease."""
+        for ev in events:
+            if ev.get("event") in END_EVENTS:
+                steps = int(ev.get("steps") or 0)
+                self.used += steps
+                self.used_by_kind[ev["kind"]] = self.used_by_kind.get(ev["kind"], 0) + steps
+
+    def _apply_log(self, events: list[dict]) -> None:
+        """Epochs at least the log's; a lease open in the log (and not ended there) is current."""
+        for ev in events:
+            rec = self.actors.setdefault(ev["actor"], ActorRecord(ev["actor"]))
+            epoch = int(ev["epoch"])
+            if ev["event"] == "start" and epoch > rec.epoch:
+                rec.lease = Lease(ev["actor"], ev["station"], ev["kind"], epoch, granted=0.0, expires=0.0)
+            elif ev["event"] in END_EVENTS and rec.lease is not None and rec.lease.epoch == epoch:
+                rec.lease = None
+            # an end bumps the epoch past the lease's
+            rec.epoch = max(rec.epoch, epoch + (1 if ev["event"] in END_EVENTS else 0))
+
+    def _bump(self, rec: ActorRecord, mode: str, reason: str) -> None:
+        rec.epoch += 1
+        rec.mode, rec.reason = mode, reason
+        self._must_save = True
 
     # ------------------------------------------------------------------ requests
 
     def takeover(self, req: dict, now: float) -> tuple[dict, list[dict]]:
-        """A station (or the oracle) asks for control of `req["actor"]`: (lease_reply, controls)."""
+        """A station (or the oracle) asks for control of `req["actor"]`: (lease_reply, controls).
+
+        The new epoch is durable before this returns (before its control can be published)."""
+        result = self._takeover(req, now)
+        self.checkpoint(now)
+        return result
+
+    def _takeover(self, req: dict, now: float) -> tuple[dict, list[dict]]:
         actor, station, kind = req["actor"], req["station"], req["kind"]
         controls = self.expire(now)
 
@@ -155,7 +426,8 @@ class Supervisor:
             lease.expires = now + ttl
             return self._reply(True, actor, station, rec.epoch, ttl, "renewed"), controls
         if kind == "oracle" and not self.oracle_allowed():
-            return refuse("intervention budget spent", "budget")
+            closed = not self.schedule.in_window(self.total_env_steps)
+            return refuse("intervention window closed" if closed else "intervention budget spent", "budget")
         if lease is not None:
             if lease.kind == "human":
                 return refuse(f"held by {lease.station}", "held")
@@ -164,6 +436,7 @@ class Supervisor:
             # a human preempts the oracle
             controls += self._end(rec, "preempted", now, f"preempted by {station}")
         rec.epoch += 1
+        self._must_save = True
         rec.lease = Lease(actor, station, kind, rec.epoch, granted=now, expires=now + ttl)
         rec.mode, rec.reason = "human", f"granted to {station}"
         self._event(rec.lease, "start")
@@ -187,6 +460,11 @@ class Supervisor:
 
         The reply's epoch is the released lease's; the actor's new epoch is in the control message.
         """
+        result = self._release(req, now)
+        self.checkpoint(now)
+        return result
+
+    def _release(self, req: dict, now: float) -> tuple[dict, list[dict]]:
         actor, station = req["actor"], req["station"]
         controls = self.expire(now)
         rec = self.actors.get(actor)
@@ -205,70 +483,97 @@ class Supervisor:
     # ------------------------------------------------------------------ time and state
 
     def expire(self, now: float) -> list[dict]:
-        """End leases past their TTL (event `expired`) and oracle leases once the whole budget is
-        spent (event `end`); each goes back to agent mode with a new epoch.
+        """End leases past their TTL (event `expired`) and oracle leases once the window has closed
+        or the whole budget is spent (event `end`); each goes back to agent mode with a new epoch.
 
         The allowance curve paces only the *start* of oracle segments (`oracle_allowed`): a segment
         under way may run past it (by at most one segment; the next one waits until the curve has
         caught up), so the oracle does not flap between grant and end on every step at the curve.
         """
         controls = []
-        spent = self.budget_spent()
+        stop = self.oracle_stop_reason()
         for rec in self.actors.values():
             lease = rec.lease
             if lease is None:
                 continue
             if now > lease.expires:
                 controls += self._end(rec, "expired", now, f"lease of {lease.station} expired")
-            elif lease.kind == "oracle" and spent:
-                controls += self._end(rec, "end", now, "intervention budget spent")
+            elif lease.kind == "oracle" and stop:
+                controls += self._end(rec, "end", now, stop)
+        self.checkpoint(now)
+        return controls
+
+    def end_oracle(self, actor: str, now: float, reason: str) -> list[dict]:
+        """End the oracle's lease of `actor` (event `end`): the oracle may not spend another step."""
+        rec = self.actors.get(actor)
+        if rec is None or rec.lease is None or rec.lease.kind != "oracle":
+            return []
+        controls = self._end(rec, "end", now, reason)
+        self.checkpoint(now)
         return controls
 
     def on_state(self, msg: dict, now: float) -> list[dict]:
-        """Track an actor's env steps and count intervention steps of the current lease.
+        """Track an actor's env steps and count its intervention steps.
 
-        Steps count when the state is in human mode with the lease's station and epoch: the increase
-        of the actor's `info["human_steps"]` counter since its previous state when the actor reports
-        one (exact), else of `env_steps` (may count one agent step at the start of a lease). A
-        state with an epoch above the supervisor's (e.g. after a supervisor restart) is a control
-        the supervisor does not know: the actor is put back to agent mode with a higher epoch
-        (returned control message).
+        With the actor's `info["human_steps"]` counter (exact) every increase counts: against the
+        current lease when the state is in human mode under its station and epoch, else against the
+        actor's last ended lease (steps taken before the actor heard of its end, or before a
+        supervisor restart). Without it the increase of `env_steps` counts, only for a state under
+        the current lease (may count one agent step at the start of a lease). A state with an epoch
+        above the supervisor's is a control the supervisor does not know: the actor is put back to
+        agent mode with a higher epoch (returned control message).
         """
         actor = msg["actor"]
         rec = self._record(actor)
         if rec is None:
             self.rejects.reject("unknown_actor", f"state from {actor}")
             return []
+        self._count_steps(rec, msg)
+        rec.last_state, rec.last_state_time = msg, now
+        controls = []
+        if msg["epoch"] > rec.epoch:
+            if rec.lease is not None:  # cannot happen with one supervisor; be safe
+                controls = self._end(rec, "expired", now, f"actor reports unknown epoch {msg['epoch']}")
+            else:
+                rec.epoch = msg["epoch"]
+                self._bump(rec, "agent", f"actor reported unknown epoch {msg['epoch']}")
+                controls = [self._control(rec)]
+        self.checkpoint(now)
+        return controls
+
+    def _count_steps(self, rec: ActorRecord, msg: dict) -> None:
         steps = int(msg["env_steps"])
         human = msg["info"].get("human_steps")
         human = human if isinstance(human, int) and not isinstance(human, bool) and human >= 0 else None
+        exact = human is not None
         if rec.last_env_steps is None:  # first state: the steps so far count for the run, not a lease
-            rec.env_steps += steps
-            delta = 0
-        elif steps < rec.last_env_steps:  # the actor restarted and counts from 0 again
-            rec.env_steps += steps
-            delta = steps
+            env_delta, human_delta = steps, 0
+        elif steps < rec.last_env_steps or (exact and rec.last_human_steps is not None
+                                            and human < rec.last_human_steps):
+            env_delta = steps  # the actor restarted and counts from 0 again
+            human_delta = human if exact else steps
         else:
-            rec.env_steps += steps - rec.last_env_steps
-            if human is not None and rec.last_human_steps is not None:
-                delta = max(0, human - rec.last_human_steps)
-            else:
-                delta = steps - rec.last_env_steps
+            env_delta = steps - rec.last_env_steps
+            exact = exact and rec.last_human_steps is not None
+            human_delta = human - rec.last_human_steps if exact else env_delta
+        rec.env_steps += env_delta
         rec.last_env_steps, rec.last_human_steps = steps, human
-        rec.last_state, rec.last_state_time = msg, now
+        if env_delta > 0:
+            self._counted = True
+        if human_delta <= 0:
+            return
         lease = rec.lease
         if (lease is not None and msg["mode"] == "human" and msg["epoch"] == lease.epoch
-                and msg["station"] == lease.station and delta > 0):
-            lease.steps += delta
-            self.used += delta
-            self.used_by_kind[lease.kind] += delta
-        if msg["epoch"] > rec.epoch:
-            if rec.lease is not None:  # cannot happen with one supervisor; be safe
-                return self._end(rec, "expired", now, f"actor reports unknown epoch {msg['epoch']}")
-            rec.epoch = msg["epoch"] + 1
-            rec.mode, rec.reason = "agent", f"actor reported unknown epoch {msg['epoch']}"
-            return [self._control(rec)]
-        return []
+                and msg["station"] == lease.station):
+            lease.steps += human_delta
+            self._count(lease.kind, human_delta)
+        elif exact:
+            self._count(rec.ended.kind if rec.ended is not None else "human", human_delta)
+
+    def _count(self, kind: str, steps: int) -> None:
+        self.used += steps
+        self.used_by_kind[kind] = self.used_by_kind.get(kind, 0) + steps
+        self._counted = True
 
     # ------------------------------------------------------------------ views
 
@@ -280,8 +585,21 @@ class Supervisor:
         return self.schedule.allowance(self.total_env_steps)
 
     def oracle_allowed(self) -> bool:
-        """The oracle may start a segment: steps spent < min(budget, allowance(total env steps))."""
-        return self.used < min(self.schedule.budget, self.allowance())
+        """The oracle may start a segment: inside the window and steps spent < min(budget, allowance)."""
+        return self.schedule.may_start(self.total_env_steps, self.used)
+
+    def oracle_may_continue(self, in_flight: int = 0) -> bool:
+        """An oracle segment may take another step with `in_flight` commanded steps not yet counted:
+        inside the window and below the whole budget."""
+        return self.schedule.may_continue(self.total_env_steps, self.used + in_flight)
+
+    def oracle_stop_reason(self, in_flight: int = 0) -> str | None:
+        """Why an oracle segment must end now (window closed, budget spent), or None."""
+        if not self.schedule.in_window(self.total_env_steps):
+            return f"intervention window closed at {self.schedule.window_end:.0f} env steps"
+        if self.used + in_flight >= self.schedule.budget:
+            return "intervention budget spent"
+        return None
 
     def budget_spent(self) -> bool:
         """The whole budget is spent: the oracle's lease ends, whatever the allowance curve says."""
@@ -323,7 +641,8 @@ class Supervisor:
 
     def stats(self) -> dict:
         return {"rejects": self.rejects.snapshot(), "stale_heartbeats": self.stale_heartbeats,
-                "budget": self.budget(), "actors": sorted(self.actors)}
+                "budget": self.budget(), "actors": sorted(self.actors), "saves": self.saves,
+                "restored": self.restored}
 
     # ------------------------------------------------------------------ internals
 
@@ -338,9 +657,8 @@ class Supervisor:
     def _end(self, rec: ActorRecord, event: str, now: float, reason: str) -> list[dict]:
         lease = rec.lease
         self._event(lease, event)
-        rec.lease = None
-        rec.epoch += 1
-        rec.mode, rec.reason = "agent", reason
+        rec.lease, rec.ended = None, lease
+        self._bump(rec, "agent", reason)
         return [self._control(rec)]
 
     def _control(self, rec: ActorRecord) -> dict:
@@ -351,9 +669,8 @@ class Supervisor:
     def _event(self, lease: Lease, event: str) -> None:
         msg = {"actor": lease.actor, "station": lease.station, "kind": lease.kind, "event": event,
                "epoch": lease.epoch, "sent": self.wall(), "steps": lease.steps}
-        self.events.append(msg)
-        if self._log is not None:
-            self._log.write(json.dumps(msg) + "\n")
+        self._unsaved.append(msg)  # to the journal (then to `events`) before the call returns
+        self._must_save = True
 
     @staticmethod
     def _reply(granted: bool, actor: str, station: str, epoch: int, ttl: float, reason: str) -> dict:

@@ -27,6 +27,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from common.protocol import Keys, ProtocolError, decode, encode
+from common.tasks import METHODS, task_spec
 from common.transport import RejectCounter, TransportConfig, open_session
 from services.supervisor.core import RESERVED_STATIONS, Supervisor, SupervisorConfig
 
@@ -52,14 +53,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--ttl", type=float, default=1.0, help="lease duration in seconds (stations heartbeat every ttl/4)")
     parser.add_argument("--task", choices=tuple(TASK_DEFAULTS), default="active_track",
                         help="the oracle's task (trigger and scripted operator)")
-    parser.add_argument("--budget", type=int, help="oracle intervention steps (default 500 / 1,000 by task)")
+    parser.add_argument("--method", choices=METHODS, default="gail_sac",
+                        help="the learner's method: plain sac gets no interventions (budget 0 whatever --budget says)")
+    parser.add_argument("--budget", type=int, help="oracle intervention steps (default 500 / 1,000 by task; 0 for sac)")
     parser.add_argument("--total-steps", type=int, help="env steps of the run, all actors (default 10,000 / 40,000)")
     parser.add_argument("--window", type=float, default=0.5, help="fraction of the run in which the budget is spent")
     parser.add_argument("--oracle", action=argparse.BooleanOptionalAction, default=True,
                         help="run the safety oracle (station 'oracle')")
     parser.add_argument("--stations", help="comma-separated allow-list of station ids (default: any)")
     parser.add_argument("--actors", help="comma-separated expected actor ids (default: any, learnt from states)")
-    parser.add_argument("--run-dir", help="directory for config.json and interventions.jsonl")
+    parser.add_argument("--run-dir", help="directory of the durable state (supervisor-state.jsonl, interventions.jsonl) "
+                                          "and config.json; restored from there on start")
     parser.add_argument("--rate", type=float, default=200.0, help="main loop rate (Hz)")
     return parser
 
@@ -68,7 +72,7 @@ def config_from_args(args) -> tuple[SupervisorConfig, TransportConfig]:
     budget, total = TASK_DEFAULTS[args.task]
     cfg = SupervisorConfig(
         ttl=args.ttl, actors=_csv(args.actors),
-        budget=budget if args.budget is None else args.budget,
+        budget=task_spec(args.task).budget_for(args.method, budget if args.budget is None else args.budget),
         total_steps=total if args.total_steps is None else args.total_steps,
         window=args.window, stations=_csv(args.stations), run_dir=args.run_dir)
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
@@ -84,6 +88,8 @@ class SupervisorService:
         self.period = 1.0 / max(rate, 1.0)
         self.keys = Keys(tc.prefix)
         self.sup = Supervisor(cfg)
+        if self.sup.restored is not None:
+            log.info("supervisor restored from %s: %s", cfg.run_dir, json.dumps(self.sup.restored))
         self.rejects: RejectCounter = self.sup.rejects  # one counter: protocol and semantic rejections
         self.oracle = None
         if oracle:
@@ -213,6 +219,7 @@ class SupervisorService:
         for m in cmds:
             self._cmd_pub(m["actor"]).put(encode("cmd", m))
             self.published["cmd"] += 1
+        sup.checkpoint(now)  # counted steps reach the disk at most `checkpoint_every` s late
         for ev in sup.pop_events():
             self._events_pub.put(encode("intervention", ev))
             self.published["intervention"] += 1
@@ -266,7 +273,7 @@ class SupervisorService:
 def run(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg, tc = config_from_args(args)
-    resolved = {"role": "supervisor", "id": args.id, "task": args.task, "oracle": bool(args.oracle),
+    resolved = {"role": "supervisor", "id": args.id, "task": args.task, "method": args.method, "oracle": bool(args.oracle),
                 "router": tc.router, "prefix": tc.prefix, **asdict(cfg)}
     print(json.dumps(resolved), flush=True)
     if cfg.run_dir:

@@ -9,6 +9,12 @@ never runs ahead of the actor), and releases when the trigger says resolved, the
 actor holds, stops publishing or never acknowledges the lease (`ack_timeout`). Transport-free: `poll` returns the cmd and control messages the
 shell publishes.
 
+The protocol (`InterventionSchedule`): a lease starts only inside the window and below the
+allowance curve (`may_start`). Before each command the oracle checks that the window is still open
+and that the steps spent plus the commands not yet seen as steps (every command can drive one env
+step; over all the oracle's leases) stay below the budget; otherwise it ends the lease (event
+`end`), so the oracle never overruns the budget, whatever the number of actors.
+
 Start of a lease: the grant's control and the first cmd race to the actor, which drops commands of
 an epoch it does not know yet. Until a state shows the actor in human mode under the oracle's epoch,
 the last command is re-sent (same action, new seq) every `kick` seconds, so the actor does not fall
@@ -142,8 +148,27 @@ class SafetyOracle:
     # ------------------------------------------------------------------ decisions
 
     def allowed(self, sup: Supervisor) -> bool:
+        """A new oracle segment may start (inside the window, below the allowance curve)."""
         schedule = self.schedule or sup.schedule
-        return sup.used < min(schedule.budget, schedule.allowance(sup.total_env_steps))
+        return schedule.may_start(sup.total_env_steps, sup.used)
+
+    def in_flight(self, sup: Supervisor) -> int:
+        """Commands sent under the oracle's current leases not yet counted as steps (upper bound)."""
+        n = 0
+        for actor, tr in self.tracks.items():
+            lease = sup.lease(actor)
+            if tr.active and lease is not None and lease.station == ORACLE and lease.epoch == tr.epoch:
+                n += max(0, tr.cmd_seq - lease.steps)
+        return n
+
+    def stop_reason(self, sup: Supervisor) -> str | None:
+        """Why the oracle may not send another step's command (window closed, budget spent), or None."""
+        schedule = self.schedule or sup.schedule
+        if not schedule.in_window(sup.total_env_steps):
+            return f"intervention window closed at {schedule.window_end:.0f} env steps"
+        if sup.used + self.in_flight(sup) >= schedule.budget:
+            return "intervention budget spent"
+        return None
 
     def poll(self, states: dict[str, dict], sup: Supervisor, now: float) -> OracleOutput:
         """One pass over every actor's latest state (call it often: ~200 Hz)."""
@@ -194,12 +219,18 @@ class SafetyOracle:
                 or self.trigger.resolved(obs, tr.segment_steps):
             self._release(actor, sup, now, tr, out)
             return out
+        stop = self.stop_reason(sup)
+        if stop is not None:
+            out.controls += sup.end_oracle(actor, now, stop)
+            tr.active, tr.last_action = False, None
+            return out
         out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
         return out
 
     def _maybe_take_over(self, state, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
         actor = state["actor"]
-        if sup.lease(actor) is not None or state["mode"] != "agent" or not self.allowed(sup):
+        if sup.lease(actor) is not None or state["mode"] != "agent" or not self.allowed(sup) \
+                or self.stop_reason(sup) is not None:
             return
         obs = np.asarray(state["obs"])
         if not self.trigger.needs_help(obs, state["step"]):

@@ -128,10 +128,10 @@ def test_allow_list_and_expected_actors():
 
 
 def test_budget_counts_human_steps_from_states_and_stops_the_oracle_not_a_human(tmp_path):
-    sup = Supervisor(SupervisorConfig(budget=10, total_steps=200, window=0.5, run_dir=str(tmp_path)))
+    sup = Supervisor(SupervisorConfig(budget=10, total_steps=440, window=0.5, run_dir=str(tmp_path)))
     sup.on_state(state("a0", 0, env_steps=100), 0.0)
     sup.on_state(state("a1", 0, env_steps=100), 0.0)
-    assert sup.total_env_steps == 200 and sup.allowance() == pytest.approx(10)
+    assert sup.total_env_steps == 200 and sup.allowance() == pytest.approx(10 * (1 - (20 / 220) ** 2))
     r, _ = sup.takeover(req("a0", ORACLE, "oracle"), now=0.0)
     assert r["granted"]
     e = r["epoch"]
