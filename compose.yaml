@@ -51,7 +51,8 @@ services:
     <<: *proctor-service
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: supervisor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/supervisor.password:/run/secrets/zenoh_password:ro"]
-    command: ["proctor", "supervisor", "--task", "${PROCTOR_TASK:-active_track}", "--budget", "${PROCTOR_BUDGET:-500}",
+    command: ["proctor", "supervisor", "--task", "${PROCTOR_TASK:-active_track}", "--method", "${PROCTOR_METHOD:-gail_sac}",
+              "--budget", "${PROCTOR_BUDGET:-500}",
               "--total-steps", "${PROCTOR_STEPS:-10000}", "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/supervisor"]
 
   evaluator:
