@@ -1,19 +1,35 @@
 """Authentication and access control for a Proctor deployment's Zenoh router.
 
 Every service connects with its own user name and password (Zenoh `usrpwd`); the router accepts only
-the users in its credentials dictionary and applies an access-control list in which
+the users in its credentials dictionary and applies an access-control list that **denies by
+default**: each role may do exactly what its services do (`role_grants`, the table below; `P` is the
+deployment's prefix), and nothing else, on any key.
 
-- only station users (and the supervisor, whose safety oracle is a station) may put on
-  `P/actor/*/cmd` and query `P/supervisor/takeover` / `release` or put heartbeats;
-- only the supervisor may put on `P/actor/*/control` and serve the supervisor's queryables;
-- only the learner may put (or serve) `P/learner/weights` and put `P/learner/flow`;
-- only actors may put `P/actor/*/transitions`, `state` and `frame`;
-- everything else (metrics, stats, leases, liveliness) is open to every authenticated user.
+| role       | puts                                   | subscribes to                      | other |
+|------------|----------------------------------------|------------------------------------|-------|
+| actor      | `P/actor/*/transitions`, `state`, `frame` | `P/actor/*/control`, `cmd`, `P/learner/weights`, `flow` | queries weights; token `P/alive/actor/*`; liveliness subscriber `P/actor/*/watch/*`; sees who subscribes to `frame` |
+| learner    | `P/learner/weights`, `flow`, `stats`   | `P/actor/*/transitions`            | serves weights; token `P/alive/learner/*` |
+| supervisor | `P/actor/*/control`, `cmd` (oracle), `P/supervisor/leases`, `interventions` | `P/actor/*/state`, `P/supervisor/heartbeat` | serves `takeover`, `release`; token |
+| evaluator  | `P/evaluator/metrics`                  | `P/learner/weights`, `P/supervisor/leases` | queries weights; asks for `P/alive/learner/*`; token |
+| watcher    | -                                      | `P/evaluator/metrics`, `P/supervisor/leases` | - |
+| station    | `P/actor/*/cmd`, `P/supervisor/heartbeat`, device keys | `P/actor/*/state`, `control`, `frame`, device keys | queries `takeover`, `release`, device keys; tokens `P/alive/station/*`, `P/actor/*/watch/*`; asks for `P/alive/supervisor/*` |
+| bridge     | device keys                            | -                                  | serves device keys (a bridge's cache) |
 
-`write_deployment_secrets(dir)` makes fresh random passwords, one file per user (mode 0600), the
-router's `credentials.txt` dictionary and `router-secure.json5`; `proctor secure init` calls it.
-Nothing secret is committed: tests and `proctor up` generate their own. usrpwd alone does not
-encrypt; for links between hosts add TLS (`tls_*` arguments of `router_secure_config`).
+Device keys (`DEVICE_KEYS`) are the dVRK MTMs' CRTK and console topics in both key layouts of
+services/teleop/mtm.py (zenoh-bridge-ros2dds `[ns/]MTMR/...`, rmw_zenoh `{domain}/[ns/]MTMR/.../
+{type}/{hash}`): `**/MTMR/**`, `**/MTML/**`, `**/console/**`. Only station users and the `bridge`
+user (the ROS 2 bridge's login) may publish on them, so no other logged-in user can drive an actor
+through an attached MTM station. Those patterns also match keys under the prefix (an actor named
+`MTMR`); there, station and bridge users are denied (`P/**/MTMR/**`, ...) all but what their role
+grants elsewhere. The joystick and keyboard are local devices: no Zenoh keys.
+
+Flows: a put travels as an *ingress* put from its publisher and an *egress* put to each subscriber,
+a query as an ingress query to the router and an egress query to the queryable, and its replies the
+other way; so a "subscribes" grant is ingress `declare_subscriber` + egress `put`, and so on
+(`_verbs`). `write_deployment_secrets(dir)` makes fresh random passwords, one file per user (mode
+0600), the router's `credentials.txt` dictionary and `router-secure.json5`; `proctor secure init`
+calls it. Nothing secret is committed: tests and `proctor up` generate their own. usrpwd alone does
+not encrypt; for links between hosts add TLS (`tls_*` arguments of `router_secure_config`).
 """
 from __future__ import annotations
 
@@ -21,47 +37,117 @@ import json
 import os
 import secrets
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 #: user names of the roles; stations are listed separately (any number of them)
-SERVICE_USERS = ("router", "learner", "supervisor", "evaluator", "actor", "watcher")
+SERVICE_USERS = ("router", "learner", "supervisor", "evaluator", "actor", "watcher", "bridge")
 DEFAULT_STATIONS = ("station",)
+#: the MTMs' and the console's ROS 2 topics in both layouts, any namespace or domain in front
+DEVICE_KEYS = ("**/MTMR/**", "**/MTML/**", "**/console/**")
+#: every message kind of Zenoh's access control
+MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+            "declare_liveliness_subscriber", "liveliness_query")
+
+
+@dataclass(frozen=True)
+class Grant:
+    """One permission of a role: `messages` in `flow` (ingress: from the user to the router; egress:
+    from the router to the user) on key expressions that include the message's key."""
+
+    flow: str
+    messages: tuple
+    keys: tuple
+
+
+def _verbs():
+    """What each thing a service does needs from the router, as grants (see the module docstring)."""
+    def grants(*pairs):
+        return lambda *keys: [Grant(flow, (message,), tuple(keys)) for flow, message in pairs]
+
+    return {
+        "puts": grants(("ingress", "put")),
+        "subscribes": grants(("ingress", "declare_subscriber"), ("egress", "put")),
+        "queries": grants(("ingress", "query"), ("egress", "reply")),
+        "serves": grants(("ingress", "declare_queryable"), ("egress", "query"), ("ingress", "reply")),
+        "declares_token": grants(("ingress", "liveliness_token")),
+        "watches_tokens": grants(("ingress", "declare_liveliness_subscriber"), ("egress", "liveliness_token")),
+        "asks_tokens": grants(("ingress", "liveliness_query"), ("egress", "liveliness_token")),
+        "sees_subscribers": grants(("egress", "declare_subscriber")),
+    }
+
+
+def role_grants(prefix: str = "proctor") -> dict[str, list[Grant]]:
+    """role -> everything that role's services do on the router (the table of the module docstring)."""
+    P, v = prefix, _verbs()
+    actor = f"{P}/actor/*"
+    roles = {
+        "actor": [*v["puts"](f"{actor}/transitions", f"{actor}/state", f"{actor}/frame"),
+                  *v["sees_subscribers"](f"{actor}/frame"),  # frames only while someone looks
+                  *v["subscribes"](f"{actor}/control", f"{actor}/cmd", f"{P}/learner/weights", f"{P}/learner/flow"),
+                  *v["queries"](f"{P}/learner/weights"),
+                  *v["declares_token"](f"{P}/alive/actor/*"),
+                  *v["watches_tokens"](f"{actor}/watch/*")],
+        "learner": [*v["puts"](f"{P}/learner/weights", f"{P}/learner/flow", f"{P}/learner/stats"),
+                    *v["subscribes"](f"{actor}/transitions"),
+                    *v["serves"](f"{P}/learner/weights"),
+                    *v["declares_token"](f"{P}/alive/learner/*")],
+        "supervisor": [*v["puts"](f"{actor}/control", f"{actor}/cmd", f"{P}/supervisor/leases",
+                                  f"{P}/supervisor/interventions"),
+                       *v["subscribes"](f"{actor}/state", f"{P}/supervisor/heartbeat"),
+                       *v["serves"](f"{P}/supervisor/takeover", f"{P}/supervisor/release"),
+                       *v["declares_token"](f"{P}/alive/supervisor/*")],
+        "evaluator": [*v["puts"](f"{P}/evaluator/metrics"),
+                      *v["subscribes"](f"{P}/learner/weights", f"{P}/supervisor/leases"),
+                      *v["queries"](f"{P}/learner/weights"),
+                      *v["declares_token"](f"{P}/alive/evaluator/*"),
+                      *v["asks_tokens"](f"{P}/alive/learner/*")],
+        "watcher": [*v["subscribes"](f"{P}/evaluator/metrics", f"{P}/supervisor/leases")],
+        "station": [*v["puts"](f"{actor}/cmd", f"{P}/supervisor/heartbeat", *DEVICE_KEYS),
+                    *v["subscribes"](f"{actor}/state", f"{actor}/control", f"{actor}/frame", *DEVICE_KEYS),
+                    *v["queries"](f"{P}/supervisor/takeover", f"{P}/supervisor/release", *DEVICE_KEYS),
+                    *v["declares_token"](f"{P}/alive/station/*", f"{actor}/watch/*"),
+                    *v["asks_tokens"](f"{P}/alive/supervisor/*")],
+        "bridge": [*v["puts"](*DEVICE_KEYS), *v["serves"](*DEVICE_KEYS)],
+    }
+    return roles
+
+
+def role_denials(prefix: str = "proctor") -> dict[str, list[Grant]]:
+    """Deny rules that beat a role's grants: device-key patterns reaching into the prefix."""
+    inside = tuple(f"{prefix}/{key}" for key in DEVICE_KEYS)
+    beyond_station = ("put", "delete", "query", "declare_queryable", "reply", "liveliness_token")
+    return {"station": [Grant("ingress", beyond_station, inside)],
+            "bridge": [Grant(flow, MESSAGES, (f"{prefix}/**",)) for flow in ("ingress", "egress")]}
+
+
+def role_users(stations=DEFAULT_STATIONS) -> dict[str, list[str]]:
+    """role -> the user names that have it (a station role per station user name)."""
+    users = {role: [role] for role in ("actor", "learner", "supervisor", "evaluator", "watcher", "bridge")}
+    users["station"] = list(stations)
+    return users
 
 
 def acl(prefix: str, stations=DEFAULT_STATIONS) -> dict:
-    """The `access_control` section: protected keys denied to everyone, then allowed per role."""
-    P = prefix
-    protected = {
-        "cmd": (["put", "delete"], [f"{P}/actor/*/cmd"], ["supervisor", *stations]),
-        "lease": (["query", "put"], [f"{P}/supervisor/takeover", f"{P}/supervisor/release",
-                                     f"{P}/supervisor/heartbeat"], ["supervisor", *stations]),
-        "supervisor": (["declare_queryable", "put"], [f"{P}/actor/*/control", f"{P}/supervisor/leases",
-                                                      f"{P}/supervisor/interventions"], ["supervisor"]),
-        "supervisor_queryables": (["declare_queryable", "reply"], [f"{P}/supervisor/takeover", f"{P}/supervisor/release"],
-                                  ["supervisor"]),
-        "learner": (["put", "delete", "declare_queryable", "reply"], [f"{P}/learner/weights", f"{P}/learner/flow"],
-                    ["learner"]),
-        "actor": (["put", "delete"], [f"{P}/actor/*/transitions", f"{P}/actor/*/state", f"{P}/actor/*/frame"],
-                  ["actor"]),
-        "evaluator": (["put", "delete"], [f"{P}/evaluator/metrics"], ["evaluator"]),
-    }
-    # Zenoh decides per subject (a deny rule beats an allow rule of the same subject; a subject
-    # with no matching rule falls back to default_permission) and allows if any subject allows. So
-    # every user's subject carries the deny rule of each protected group it is not in and the
-    # allow rule of each group it is in; `everyone` (any other user) is denied them all.
-    rules = []
-    for name, (messages, keys, _) in protected.items():
-        for permission in ("deny", "allow"):
-            rules.append({"id": f"{permission}_{name}", "permission": permission, "flows": ["ingress"],
-                          "messages": messages, "key_exprs": keys})
-    users = sorted({*SERVICE_USERS, *stations} - {"router"})
-    subjects = [{"id": "everyone"}] + [{"id": f"user_{u}", "usernames": [u]} for u in users]
-    policies = [{"rules": [f"deny_{name}" for name in protected], "subjects": ["everyone"]}]
-    for u in users:
-        policies.append({"rules": [f"{'allow' if u in allowed else 'deny'}_{name}"
-                                   for name, (_, _, allowed) in protected.items()],
-                         "subjects": [f"user_{u}"]})
-    return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
+    """The `access_control` section: deny by default, each role's grants allowed to its users.
+
+    Zenoh decides per subject: a matching deny rule of the subject denies, else a matching allow
+    rule allows, else the default (deny); a user matching no subject gets the default.
+    """
+    rules, subjects, policies = [], [], []
+    grants, denials = role_grants(prefix), role_denials(prefix)
+    for role, users in role_users(stations).items():
+        if not users:
+            continue
+        ids = []
+        for permission, items in (("allow", grants[role]), ("deny", denials.get(role, []))):
+            for i, g in enumerate(items):
+                ids.append(f"{role}_{permission}_{i}")
+                rules.append({"id": ids[-1], "permission": permission, "flows": [g.flow],
+                              "messages": list(g.messages), "key_exprs": list(g.keys)})
+        subjects.append({"id": f"role_{role}", "usernames": list(users)})
+        policies.append({"rules": ids, "subjects": [f"role_{role}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
 
