@@ -215,3 +215,163 @@ def test_human_steps_counter_of_the_actor_is_preferred_over_env_steps():
     s1["info"] = {"human_steps": 8}
     sup.on_state(s1, 0.1)
     assert sup.lease("a0").steps == 1 and sup.used == 1 and sup.total_env_steps == 102
+
+
+# ---------------------------------------------------------------------- durable state
+
+def human_state(actor, seq, env_steps, human_steps, epoch, station, mode="human"):
+    s = state(actor, seq, env_steps=env_steps, mode=mode, epoch=epoch, station=station)
+    s["info"] = {"human_steps": human_steps}
+    return s
+
+
+def snapshots(run_dir):
+    return [json.loads(x) for x in (run_dir / "supervisor-state.jsonl").read_text().splitlines()]
+
+
+def log_lines(run_dir):
+    return [json.loads(x) for x in (run_dir / "interventions.jsonl").read_text().splitlines()]
+
+
+def spend(sup, actor, station, epoch, start_env, start_human, n, t0=0.0):
+    """`n` human steps of `actor` under (station, epoch), one state each, 0.01 s apart."""
+    for i in range(1, n + 1):
+        sup.on_state(human_state(actor, i, start_env + i, start_human + i, epoch, station), t0 + 0.01 * i)
+
+
+def cfg(tmp_path, **kw):
+    return SupervisorConfig(**{"budget": 100, "total_steps": 10_000, "window": 0.5, "ttl": 5.0,
+                               "run_dir": str(tmp_path), **kw})
+
+
+def test_epoch_is_on_disk_before_the_grant_returns(tmp_path):
+    sup = Supervisor(cfg(tmp_path))
+    sup.on_state(human_state("a0", 0, 2_500, 0, 0, NO_STATION, "agent"), 0.0)
+    reply, controls = sup.takeover(req("a0", ORACLE, "oracle"), now=0.0)
+    last = snapshots(tmp_path)[-1]  # read before anything is published
+    assert last["actors"]["a0"]["epoch"] == reply["epoch"] == controls[-1]["epoch"]
+    assert last["actors"]["a0"]["lease"] == {"station": ORACLE, "kind": "oracle", "epoch": reply["epoch"], "steps": 0}
+    assert [e["event"] for e in log_lines(tmp_path)] == ["start"]
+    assert [e["event"] for e in sup.pop_events()] == ["start"]  # published only once durable
+
+
+def test_restart_restores_budget_epochs_and_log_and_ends_the_leases_held(tmp_path):
+    sup = Supervisor(cfg(tmp_path, actors=("a0", "a1")))
+    sup.on_state(human_state("a0", 0, 2_000, 0, 0, NO_STATION, "agent"), 0.0)
+    sup.on_state(human_state("a1", 0, 2_000, 0, 0, NO_STATION, "agent"), 0.0)
+    r0 = sup.takeover(req("a0", ORACLE, "oracle"), 0.0)[0]
+    assert r0["granted"]
+    e0 = r0["epoch"]
+    e1 = sup.takeover(req("a1", "surgeon"), 0.0)[0]["epoch"]
+    spend(sup, "a0", ORACLE, e0, 2_000, 0, 30)
+    spend(sup, "a1", "surgeon", e1, 2_000, 0, 4)
+    sup.checkpoint(10.0)  # a counting checkpoint (more than 0.5 s after the last save)
+    granted = {"a0": sup.epoch("a0"), "a1": sup.epoch("a1")}
+    # no close(): the process dies here (the files are all that is left)
+    again = Supervisor(cfg(tmp_path, actors=("a0", "a1")))
+    assert again.used == 34 and again.used_by_kind == {"oracle": 30, "human": 4}
+    assert again.total_env_steps == 2 * 2_000 + 34
+    assert all(again.epoch(a) > granted[a] for a in granted)  # above anything granted before
+    assert again.lease("a0") is None and again.lease("a1") is None
+    assert {c["actor"]: (c["mode"], c["epoch"]) for c in again.control_messages(0.0)} == {
+        a: ("agent", again.epoch(a)) for a in granted}
+    restart_events = again.pop_events()  # the shell publishes them
+    assert sorted((e["actor"], e["event"], e["steps"]) for e in restart_events) == [
+        ("a0", "expired", 30), ("a1", "expired", 4)]
+    lines = log_lines(tmp_path)
+    assert [(e["actor"], e["event"], e["epoch"]) for e in lines] == [
+        ("a0", "start", e0), ("a1", "start", e1), ("a0", "expired", e0), ("a1", "expired", e1)]
+    for m in lines:
+        roundtrip("intervention", m)
+    assert again.restored["ended_leases"] and again.restored["from_snapshot"]
+    # the log goes on after the restart; epochs keep rising
+    e2 = again.takeover(req("a0", ORACLE, "oracle"), 1.0)[0]["epoch"]
+    assert e2 > granted["a0"]
+    assert [e["event"] for e in log_lines(tmp_path)][-1] == "start" and len(log_lines(tmp_path)) == 5
+    # a third start on the same directory: still no event duplicated or lost
+    third = Supervisor(cfg(tmp_path, actors=("a0", "a1")))
+    assert [e["event"] for e in log_lines(tmp_path)] == ["start", "start", "expired", "expired", "start", "expired"]
+    assert third.epoch("a0") > e2 and third.used == 34
+
+
+def test_steps_taken_after_the_last_checkpoint_are_counted_from_the_actor_after_restart(tmp_path):
+    sup = Supervisor(cfg(tmp_path))
+    sup.on_state(human_state("a0", 0, 2_500, 0, 0, NO_STATION, "agent"), 0.0)
+    e = sup.takeover(req("a0", ORACLE, "oracle"), 0.0)[0]["epoch"]
+    spend(sup, "a0", ORACLE, e, 2_500, 0, 10)  # 0.01 .. 0.10 s: under 0.5 s, no counting checkpoint
+    assert sup.used == 10 and snapshots(tmp_path)[-1]["used"] == 0
+    again = Supervisor(cfg(tmp_path))  # killed: the 10 steps were not on disk
+    assert again.used == 0
+    # the actor heard of the restart (agent, new epoch) after 12 human steps in all: all 12 count
+    new_epoch = again.epoch("a0")
+    again.on_state(human_state("a0", 11, 2_512, 12, new_epoch, NO_STATION, "agent"), 1.0)
+    assert again.used == 12 and again.used_by_kind["oracle"] == 12
+    assert again.total_env_steps == 2_512  # not counted twice
+
+
+def test_counting_checkpoints_at_most_every_half_second(tmp_path):
+    sup = Supervisor(cfg(tmp_path, budget=10_000))
+    sup.on_state(human_state("a0", 0, 2_500, 0, 0, NO_STATION, "agent"), 0.0)
+    e = sup.takeover(req("a0", "surgeon"), 0.0)[0]["epoch"]
+    before = sup.saves
+    spend(sup, "a0", "surgeon", e, 2_500, 0, 300)  # 3 s of states, 100 a second
+    assert 5 <= sup.saves - before <= 7
+    used = [s["used"] for s in snapshots(tmp_path)]
+    assert used == sorted(used) and used[-1] >= 250
+
+
+def test_events_lost_between_snapshot_and_log_are_recovered_once(tmp_path):
+    sup = Supervisor(cfg(tmp_path))
+    sup.on_state(human_state("a0", 0, 2_500, 0, 0, NO_STATION, "agent"), 0.0)
+    e = sup.takeover(req("a0", "st1"), 0.0)[0]["epoch"]
+    sup.release({"actor": "a0", "station": "st1", "epoch": e, "sent": 0.0}, 0.1)
+    log_path = tmp_path / "interventions.jsonl"
+    log_path.write_text(log_path.read_text().splitlines(keepends=True)[0])  # killed before `released` reached the log
+    again = Supervisor(cfg(tmp_path))
+    assert [(x["event"], x["epoch"]) for x in log_lines(tmp_path)] == [("start", e), ("released", e)]
+    assert again.restored["recovered_events"] == 1 and again.lease("a0") is None
+    assert again.epoch("a0") > e + 1
+
+
+def test_torn_last_lines_are_cut_and_the_previous_snapshot_restored(tmp_path):
+    sup = Supervisor(cfg(tmp_path))
+    sup.on_state(human_state("a0", 0, 2_500, 0, 0, NO_STATION, "agent"), 0.0)
+    e = sup.takeover(req("a0", "st1"), 0.0)[0]["epoch"]
+    with open(tmp_path / "supervisor-state.jsonl", "a") as f:
+        f.write('{"format": 1, "used": 99')  # a write cut short by the kill
+    with open(tmp_path / "interventions.jsonl", "a") as f:
+        f.write('{"actor": "a0", "ev')
+    again = Supervisor(cfg(tmp_path))
+    assert again.restored["torn_bytes"] > 0 and again.used == 0
+    assert [x["event"] for x in log_lines(tmp_path)] == ["start", "expired"]
+    assert again.epoch("a0") > e
+
+
+def test_a_log_without_snapshots_still_restores_used_steps_and_epochs(tmp_path):
+    # a run directory of a supervisor from before the snapshots: only interventions.jsonl
+    events = [
+        {"actor": "a0", "station": ORACLE, "kind": "oracle", "event": "start", "epoch": 3, "sent": 0.0, "steps": 0},
+        {"actor": "a0", "station": ORACLE, "kind": "oracle", "event": "released", "epoch": 3, "sent": 0.0, "steps": 40},
+        {"actor": "a1", "station": "st", "kind": "human", "event": "start", "epoch": 7, "sent": 0.0, "steps": 0},
+    ]
+    (tmp_path / "interventions.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    sup = Supervisor(cfg(tmp_path))
+    assert sup.used == 40 and sup.used_by_kind["oracle"] == 40
+    assert sup.epoch("a0") > 4 and sup.epoch("a1") > 7 and sup.lease("a1") is None
+    assert [e["event"] for e in log_lines(tmp_path)] == ["start", "released", "start", "expired"]
+
+
+def test_no_oracle_start_after_the_window_and_a_running_oracle_lease_ends_at_its_close():
+    sup = Supervisor(SupervisorConfig(budget=1_000, total_steps=1_000, window=0.5))
+    sup.on_state(state(env_steps=400), 0.0)
+    e = sup.takeover(req(station=ORACLE, kind="oracle"), 0.0)[0]["epoch"]
+    for i in range(1, 100):
+        sup.on_state(state(seq=i, env_steps=400 + i, mode="human", epoch=e, station=ORACLE), 0.001 * i)
+    assert sup.expire(0.2) == [] and sup.lease("a0") is not None  # step 499: still inside
+    sup.on_state(state(seq=100, env_steps=500, mode="human", epoch=e, station=ORACLE), 0.2)
+    controls = sup.expire(0.2)
+    assert [(c["mode"], c["epoch"]) for c in controls] == [("agent", e + 1)]
+    assert [ev["event"] for ev in sup.pop_events()] == ["start", "end"]
+    r = sup.takeover(req(station=ORACLE, kind="oracle"), 0.3)[0]
+    assert not r["granted"] and r["reason"] == "intervention window closed"
+    assert sup.used == 100 < 1_000

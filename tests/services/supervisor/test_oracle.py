@@ -223,3 +223,67 @@ def test_gauze_oracle_brings_the_tool_back_into_the_safe_box():
         env_b.close()
     assert oracle.takeovers >= 1
     assert helped < alone / 2, (helped, alone)
+
+
+def run_actors(actors, sup, oracle, rounds, dt=0.01):
+    """Rounds of: every actor's state -> supervisor and oracle (one poll over all) -> every actor steps.
+    Returns the global env-step index of every human step."""
+    by_id = {a.actor: a for a in actors}
+    human_at = []
+    for k in range(rounds):
+        now = k * dt
+        states = {a.actor: a.state() for a in actors}
+        controls = []
+        for st in states.values():
+            controls += sup.on_state(st, now)
+        controls += sup.expire(now)
+        out = oracle.poll(states, sup, now)
+        for c in controls + out.controls:
+            by_id[c["actor"]].on_control(c)
+        for m in out.cmds:
+            by_id[m["actor"]].on_cmd(m)
+        for a in actors:
+            before = a.human_steps
+            total = sum(x.env_steps for x in actors)
+            a.step()
+            if a.human_steps > before:
+                human_at.append(total)
+    return human_at
+
+
+def test_oracle_never_overruns_the_budget_with_two_actors_under_its_leases():
+    sup = Supervisor(SupervisorConfig(budget=25, total_steps=100_000, window=1.0, ttl=10.0))
+    oracle = SafetyOracle("active_track", stall=10.0, ack_timeout=10.0)
+    actors = [LoopbackActor(ActiveTrackEnv(), f"a{i}", seed=i) for i in range(2)]
+    for a in actors:
+        a.env_steps = 40_000  # far along the curve: the allowance is nearly the whole budget
+    human_at = run_actors(actors, sup, oracle, 2_000)
+    assert sum(a.human_steps for a in actors) == len(human_at) == sup.used_by_kind["oracle"]
+    assert 20 <= sup.used <= 25  # spent (nearly) all, never more
+    assert oracle.takeovers >= 2
+
+
+class NeverResolved:
+    """Needs help on every state and is never resolved: the oracle holds the actor until stopped."""
+
+    def needs_help(self, obs, episode_step):
+        return True
+
+    def resolved(self, obs, segment_steps):
+        return False
+
+
+def test_oracle_lease_running_when_the_window_closes_ends_and_none_starts_after():
+    total = 1_200  # window end: 600 env steps
+    sup = Supervisor(SupervisorConfig(budget=5_000, total_steps=total, window=0.5, ttl=10.0))
+    oracle = SafetyOracle("active_track", trigger=NeverResolved(), stall=10.0, ack_timeout=10.0)
+    actor = LoopbackActor(ActiveTrackEnv(), seed=3)
+    human_at = run_actors([actor], sup, oracle, 1_200)
+    assert max(human_at) == total // 2 - 1  # human up to the window's last step, none after
+    assert len(human_at) > 400 and sup.used == len(human_at) < 5_000  # only the window stopped it
+    events = sup.pop_events()
+    assert events[-1]["event"] == "end" and events[-1]["epoch"] == events[-2]["epoch"]  # the running lease
+    assert events[-2]["event"] == "start"
+    assert actor.mode == "agent" and actor.epoch > events[-1]["epoch"]
+    assert not sup.oracle_allowed() and sup.oracle_stop_reason().startswith("intervention window closed")
+    assert sup.lease("a0") is None
