@@ -318,3 +318,388 @@ def bench_transport(actors: int = 2, batches: int = 2000, batch: int = 64, weigh
             if "takeover" in parts:
                 result["takeover"], result["hold"] = bench_takeover(endpoint, prefix, takeover_trials, deadline, log_dir)
     return result
+
+
+# --------------------------------------------------------------------------- stations (a person's devices)
+#
+# `proctor bench stations --json` and tests/services/teleop/test_e2e_devices.py run the same trial:
+# a real `Station` (services/teleop/main.py) with a REAL device class, fed the way an operator's
+# hardware feeds it (a FIFO of js_event records, a pty, CDR on the dVRK bridge keys), against a real
+# supervisor and actor on a router. The operator engages, drives in one direction, lets go; the trial
+# records what the actor did (its `state` and `transitions`, with the actor's own timestamps).
+
+#: the commanded direction: ActiveTrack action component 0 positive (look left)
+DRIVE_COMPONENT = 0
+
+
+class _Log:
+    """Decoded messages of one key with their receipt wall time; `wait(pred)` blocks on a condition."""
+
+    def __init__(self, session, key: str, kind: str):
+        from common.protocol import decode
+
+        self.items: list[tuple[float, dict]] = []
+        self.cond = threading.Condition()
+        self._decode, self._kind = decode, kind
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        msg = self._decode(self._kind, sample.payload.to_bytes())
+        with self.cond:
+            self.items.append((time.time(), msg))
+            self.cond.notify_all()
+
+    def wait(self, pred, timeout: float, what: str) -> dict:
+        """The first message (from now on or already logged) satisfying `pred`."""
+        end = time.monotonic() + timeout
+        seen = 0
+        with self.cond:
+            while True:
+                for _, msg in self.items[seen:]:
+                    if pred(msg):
+                        return msg
+                seen = len(self.items)
+                left = end - time.monotonic()
+                if left <= 0:
+                    last = {k: v for k, v in (self.items[-1][1] if self.items else {}).items() if k not in ("obs",)}
+                    raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}; last message {last}")
+                self.cond.wait(min(left, 0.1))
+
+    def messages(self) -> list[dict]:
+        with self.cond:
+            return [m for _, m in self.items]
+
+
+class JoystickOperator:
+    """A person's gamepad as js_event records written into a FIFO that `JoystickDevice` reads."""
+
+    device = "joystick"
+
+    def __init__(self, workdir: str, deflection: int = -20000):
+        from services.teleop.joystick import Xbox
+
+        self.path = os.path.join(workdir, "js0")
+        os.mkfifo(self.path)
+        self.deflection, self.axis, self.button = deflection, Xbox.LEFT_X, Xbox.RB  # stick left: a_x > 0
+        self.fd: int | None = None
+
+    def station_kwargs(self) -> dict:
+        return {"device": "joystick", "options": {"js_path": self.path}}
+
+    def connect(self, station, timeout: float = 30.0) -> None:
+        """Open the FIFO for writing once the station's device reads it; send the INIT burst a
+        kernel joystick sends on open (all at rest)."""
+        from services.teleop.joystick import JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, pack_event
+
+        end = time.monotonic() + timeout
+        while self.fd is None:
+            try:
+                self.fd = os.open(self.path, os.O_WRONLY | os.O_NONBLOCK)
+            except OSError:  # ENXIO: no reader yet
+                if time.monotonic() > end:
+                    raise TimeoutError(f"no joystick reader opened {self.path}") from None
+                time.sleep(0.01)
+        burst = b"".join(pack_event(0, JS_EVENT_AXIS | JS_EVENT_INIT, n) for n in range(8))
+        burst += b"".join(pack_event(0, JS_EVENT_BUTTON | JS_EVENT_INIT, n) for n in range(11))
+        os.write(self.fd, burst)
+        time.sleep(0.1)  # the burst is read before the press (a press in the burst would count as INIT)
+
+    def engage(self) -> float:
+        """Stick deflected and deadman pressed; returns the wall time of the input."""
+        from services.teleop.joystick import JS_EVENT_AXIS, JS_EVENT_BUTTON, pack_event
+
+        t = time.time()
+        os.write(self.fd, pack_event(self.deflection, JS_EVENT_AXIS, self.axis) + pack_event(1, JS_EVENT_BUTTON, self.button))
+        return t
+
+    def drive(self) -> None:
+        """Nothing to repeat: joydev sends events on change only."""
+
+    def release(self) -> float:
+        from services.teleop.joystick import JS_EVENT_AXIS, JS_EVENT_BUTTON, pack_event
+
+        t = time.time()
+        os.write(self.fd, pack_event(0, JS_EVENT_BUTTON, self.button) + pack_event(0, JS_EVENT_AXIS, self.axis))
+        return t
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+class KeyboardOperator:
+    """A person at a terminal: `KeyboardDevice` on the slave of a pty, keys written to the master
+    (space engages, `a` held = autorepeat every `repeat` s: look left, a_x = +0.5, `x` disengages)."""
+
+    device = "keyboard"
+
+    def __init__(self, workdir: str | None = None, key: bytes = b"a", repeat: float = 0.03):
+        self.master, self.slave = os.openpty()
+        self.key, self.repeat = key, repeat
+        self._holding = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def station_kwargs(self) -> dict:
+        from services.teleop.keyboard import KeyboardDevice
+
+        return {"device": "keyboard", "device_factory": lambda task: KeyboardDevice(task, self.slave, quiet=True)}
+
+    def connect(self, station, timeout: float = 30.0) -> None:
+        """The device puts the terminal in cbreak mode when built; nothing else to wait for."""
+
+    def engage(self) -> float:
+        os.write(self.master, b" ")
+        t = time.time()
+        os.write(self.master, self.key)  # engaged and a key held: the station asks for control
+        self._holding.set()
+        self._thread = threading.Thread(target=self._autorepeat, name="keyboard-operator", daemon=True)
+        self._thread.start()
+        return t
+
+    def _autorepeat(self) -> None:
+        time.sleep(0.3)  # the terminal's autorepeat delay
+        while self._holding.is_set():
+            os.write(self.master, self.key)
+            time.sleep(self.repeat)
+
+    def drive(self) -> None:
+        """The autorepeat thread keeps the key held."""
+
+    def release(self) -> float:
+        self._holding.clear()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        t = time.time()
+        os.write(self.master, b"x")  # disengage: one stop command, then nothing
+        return t
+
+    def close(self) -> None:
+        self._holding.clear()
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class MTMOperator:
+    """A person at the dVRK console: `console/operator_present` (sensor_msgs/Joy) and
+    `MTMR/measured_cp` (geometry_msgs/PoseStamped at `rate` Hz, the hand moving `speed` m/s to the
+    operator's left, +x in the display frame: ActiveTrack a_x > 0) published as CDR on the
+    zenoh-bridge-ros2dds keys by a session of the same router. `pose_cdr(stamp, xyz)` and
+    `joy_cdr(stamp, button)` encode (default: services/teleop/mtm.py's encoders; tests pass rosbags')."""
+
+    device = "mtm"
+
+    def __init__(self, workdir: str | None = None, router: str | None = None, pose_cdr=None, joy_cdr=None,
+                 speed: float = 0.025, rate: float = 100.0, stale: float = 0.25):
+        from common.transport import TransportConfig, open_session
+        from services.teleop import mtm
+
+        self.router, self.speed, self.period, self.stale = router, speed, 1.0 / rate, stale
+        self.pose_cdr = pose_cdr or (lambda stamp, xyz: mtm.encode_pose_stamped(stamp, xyz))
+        self.joy_cdr = joy_cdr or (lambda stamp, button: mtm.encode_joy(stamp, [button]))
+        self.keys = {role: mtm.ros_key(topic) for role, topic in mtm.mtm_topics().items()}
+        self.session = open_session(TransportConfig(router=router))
+        self.pos = np.array([0.0, 0.2, -0.3])
+        self._moving = threading.Event()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def station_kwargs(self) -> dict:
+        # stale: the device's bound on the age of the last pose; 0.25 s keeps a loaded 2-core test
+        # machine's scheduling jitter of the 100 Hz publisher from reading as a stale MTM
+        return {"device": "mtm", "options": {"mtm_router": self.router, "mtm_initial_query": 0, "mtm_stale": self.stale}}
+
+    def _put(self, role: str, payload: bytes) -> None:
+        import zenoh
+
+        self.session.put(self.keys[role], payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def connect(self, station, timeout: float = 30.0) -> None:
+        """Stream poses (at rest) until the station's device has received one: its subscriptions are routed."""
+        self._thread = threading.Thread(target=self._stream, name="mtm-operator", daemon=True)
+        self._thread.start()
+        end = time.monotonic() + timeout
+        while not (station.device is not None and station.device.received["pose"] > 0):
+            if time.monotonic() > end:
+                raise TimeoutError("the station's MTM device received no pose")
+            time.sleep(0.01)
+
+    def _stream(self) -> None:
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            if self._moving.is_set():
+                self.pos = self.pos + (self.speed * self.period, 0.0, 0.0)
+            self._put("pose", self.pose_cdr(time.time(), tuple(self.pos)))
+            next_at += self.period
+            self._stop.wait(max(0.0, next_at - time.monotonic()))
+
+    def engage(self) -> float:
+        t = time.time()
+        self._moving.set()
+        self._put("presence", self.joy_cdr(t, 1))
+        return t
+
+    def drive(self) -> None:
+        """The stream thread keeps the hand moving."""
+
+    def release(self) -> float:
+        t = time.time()
+        self._put("presence", self.joy_cdr(t, 0))
+        self._moving.clear()
+        return t
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        self.session.close()
+
+
+OPERATORS = {"joystick": JoystickOperator, "keyboard": KeyboardOperator, "mtm": MTMOperator}
+
+
+def _human_step_states(states: list[dict], station: str, epoch: int) -> list[dict]:
+    """The state published right after each human step of `station`'s lease `epoch` (the actor
+    publishes one per human step; republishes while it waits repeat the count and are skipped)."""
+    out = []
+    for m in states:
+        if m["mode"] == "human" and m["station"] == station and m["epoch"] == epoch:
+            if not out or m["info"]["human_steps"] > out[-1]["info"]["human_steps"]:
+                out.append(m)
+    return out
+
+
+def station_trial(router: str, operator, actor: str, *, prefix: str = "proctor", station_id: str = "st-e2e",
+                  steps: int = 60, timeout: float = 30.0) -> dict:
+    """One takeover by a person's device through a real `Station` (see the section comment).
+
+    `operator`: a JoystickOperator / KeyboardOperator / MTMOperator (closed here). The supervisor and
+    the actor must be running on `router`. Returns what was measured (wall-clock seconds):
+    takeover_to_first_step (station's takeover query -> the actor's state after the first human
+    step), engage_to_first_step (the operator's engaging input -> same), human_steps, the human
+    actions (from the actor's transitions), step_period (median spacing of human steps),
+    hold_after_release (release input -> the actor's first `hold` state), hold_after_last_step (the
+    last human step -> that state), back_to_agent_after_hold, the station's events and exit code."""
+    from common.protocol import Keys
+    from common.transport import TransportConfig, open_session
+    from services.teleop.main import Station
+
+    K = Keys(prefix)
+    tc = TransportConfig(router=router, prefix=prefix)
+    with open_session(tc) as session:
+        states = _Log(session, K.state(actor), "state")
+        batches = _Log(session, K.transitions(actor), "transitions")
+        states.wait(lambda m: m["mode"] == "agent", timeout, "the actor in agent mode")
+        station = Station(station_id, actor, tc=tc, reengage=0, steps=None, duration=None, wait=timeout, reply_timeout=3.0,
+                          **operator.station_kwargs())
+        result: dict = {}
+        thread = threading.Thread(target=lambda: result.setdefault("exit", station.run()), name="station", daemon=True)
+        thread.start()
+        try:
+            end = time.monotonic() + timeout
+            while station.device is None:
+                if time.monotonic() > end or not thread.is_alive():
+                    raise TimeoutError("the station built no device")
+                time.sleep(0.01)
+            operator.connect(station, timeout)
+            base = states.messages()[-1]["info"]["human_steps"]  # the actor's human steps so far
+            t_engage = operator.engage()
+            first = states.wait(lambda m: m["mode"] == "human" and m["station"] == station_id
+                                and m["info"]["human_steps"] > base, timeout, "the first human step")
+            epoch = first["epoch"]
+            states.wait(lambda m: m["epoch"] == epoch and m["info"]["human_steps"] - base >= steps,
+                        timeout + steps * 0.1, f"{steps} human steps")
+            t_release = operator.release()
+            hold = states.wait(lambda m: m["mode"] == "hold" and m["epoch"] == epoch, timeout, "hold after release")
+            agent = states.wait(lambda m: m["mode"] == "agent" and m["epoch"] > epoch, timeout, "back to the agent")
+            n_human = hold["info"]["human_steps"] - base
+            rows = _wait_human_rows(batches, n_human, timeout)
+        except TimeoutError as exc:
+            raise TimeoutError(f"{exc}; station events {[what for _, what in station.events]}") from None
+        finally:
+            station.stop()
+            thread.join(timeout)
+            operator.close()
+    steps_states = _human_step_states(states.messages(), station_id, epoch)
+    sent = np.array([m["sent"] for m in steps_states])
+    takeover_at = next(t for t, what in station.events if what == "takeover")
+    return {
+        "device": operator.device, "exit": result.get("exit"), "epoch": epoch,
+        "events": [what for _, what in station.events],
+        "takeover_to_first_step": first["sent"] - takeover_at,
+        "engage_to_first_step": first["sent"] - t_engage,
+        "human_steps": n_human, "actions": rows,
+        "step_period": float(np.median(np.diff(sent))) if len(sent) > 2 else float("nan"),
+        "deadline": float(hold["info"]["deadline"]),
+        "hold_after_release": hold["sent"] - t_release,
+        "hold_after_last_step": hold["sent"] - steps_states[-1]["sent"],
+        "back_to_agent_after_hold": agent["sent"] - hold["sent"],
+    }
+
+
+def _wait_human_rows(batches: _Log, n: int, timeout: float) -> np.ndarray:
+    """The actions of the first `n` human transitions (they may trail the state by a batch latency)."""
+    end = time.monotonic() + timeout
+    while True:
+        msgs = batches.messages()
+        rows = [m["action"][m["human"]] for m in msgs if m["human"].any()]
+        actions = np.concatenate(rows) if rows else np.zeros((0, 3), np.float32)
+        if len(actions) >= n or time.monotonic() > end:
+            return actions[:n]
+        time.sleep(0.05)
+
+
+def bench_stations(devices=("joystick", "keyboard", "mtm"), repetitions: int = 3, deadline: float = 0.1,
+                   steps: int = 60) -> dict:
+    """Per device, `repetitions` trials against a router, supervisor (no oracle) and actor run as
+    processes; medians (ms) of takeover -> first human step and of the hold latency."""
+    from common.protocol import Keys
+    from common.transport import TransportConfig, free_tcp_endpoint, open_session
+
+    prefix, actor = "bench", "bench-actor"
+    endpoint = free_tcp_endpoint()
+    K = Keys(prefix)
+    result = {"bench": "stations", "router": "embedded python router (loopback)", "cpus": os.cpu_count(),
+              "task": "active_track", "deadline_ms": 1e3 * deadline, "repetitions": repetitions, "devices": {}}
+    with tempfile.TemporaryDirectory(prefix="proctor-bench-") as tmp:
+        log_dir = Path(tmp)
+        sup_argv = ("supervisor", "--router", endpoint, "--prefix", prefix, "--no-oracle", "--run-dir",
+                    str(log_dir / "supervisor"))
+        actor_argv = ("actor", "--actor-id", actor, "--router", endpoint, "--prefix", prefix,
+                      "--deadline", str(deadline))
+        with _processes(("router", "--listen", endpoint), log_dir=log_dir):
+            time.sleep(0.5)
+            with _processes(sup_argv, actor_argv, log_dir=log_dir), open_session(
+                    TransportConfig(router=endpoint, prefix=prefix)) as s:
+                _wait_alive(s, K.alive("supervisor", "*"))
+                _wait_alive(s, K.alive("actor", actor))
+                for device in devices:
+                    trials = []
+                    for i in range(repetitions):
+                        workdir = tempfile.mkdtemp(dir=tmp)
+                        kw = {"router": endpoint} if device == "mtm" else {}
+                        trials.append(station_trial(endpoint, OPERATORS[device](workdir, **kw), actor, prefix=prefix,
+                                                    station_id=f"bench-{device}-{i}", steps=steps))
+                    result["devices"][device] = _station_summary(trials)
+    return result
+
+
+def _station_summary(trials: list[dict]) -> dict:
+    def med_ms(key):
+        return round(1e3 * float(np.median([t[key] for t in trials])), 1)
+
+    return {
+        "takeover_to_first_human_step_ms": med_ms("takeover_to_first_step"),
+        "engage_input_to_first_human_step_ms": med_ms("engage_to_first_step"),
+        "hold_after_release_ms": med_ms("hold_after_release"),
+        "hold_after_last_human_step_ms": med_ms("hold_after_last_step"),
+        "back_to_agent_after_hold_ms": med_ms("back_to_agent_after_hold"),
+        "human_step_period_ms": med_ms("step_period"),
+        "human_steps": [int(t["human_steps"]) for t in trials],
+        "steps_in_commanded_direction": [int((t["actions"][:, DRIVE_COMPONENT] > 0.05).sum()) for t in trials],
+        "hold_reasons": [[e for e in t["events"] if e.startswith("hold")] for t in trials],
+    }
