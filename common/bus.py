@@ -12,7 +12,8 @@ Three verbs, the same messages as on Zenoh (`common.protocol` kinds and keys):
 publication order by `deliver()` (to subscribers in subscription order), so a scheduler that calls
 it at fixed points of its loop fixes the order of every event. Queries are answered at once (a
 query is a call). Every message is encoded and decoded with the protocol on the way (as on the
-wire), so a schema drift shows in the serial topology too; `check=False` skips that for speed.
+wire), so a schema drift shows in the serial topology too; `check=False` skips that, and kinds in
+`trust` are checked on their first message only (e.g. `weights`: large, and made by one function).
 """
 from __future__ import annotations
 
@@ -41,8 +42,10 @@ def _match(pat: list[str], key: list[str]) -> bool:
 class InProcessBus:
     """A deterministic in-process bus (see the module docstring)."""
 
-    def __init__(self, check: bool = True):
+    def __init__(self, check: bool = True, trust: tuple[str, ...] = ()):
         self.check = check
+        self.trust = frozenset(trust)
+        self._trusted: set[str] = set()
         self._subs: list[tuple[str, str, Callable]] = []
         self._queryables: list[tuple[str, str, str, Callable]] = []
         self._queue: deque = deque()
@@ -95,10 +98,13 @@ class InProcessBus:
         return n
 
     def _wire(self, kind: str, msg: dict) -> dict:
-        if not self.check:
+        if not self.check or kind in self._trusted:
             return msg
         try:
-            return decode(kind, encode(kind, msg))
+            out = decode(kind, encode(kind, msg))
+            if kind in self.trust:
+                self._trusted.add(kind)
+            return out
         except ProtocolError:
             self.rejected += 1
             raise

@@ -47,6 +47,8 @@ class EvaluatorConfig:
     """episode i of every evaluation is reset with seed seed_base + i (as in proctor train)"""
     min_interval: float = 0.0
     """at least this many seconds between the starts of two evaluations"""
+    plot: bool = True
+    """redraw learning_curve.png after every evaluation (`proctor train` draws it once at the end)"""
     every_env_steps: int | None = None
     """evaluate only versions that reach the next multiple of this many trained env steps (the
     paper's schedule: every 100 / 1,000 steps); None: every newer version"""
@@ -190,6 +192,14 @@ class EvaluatorCore:
     def _write(self, row: dict) -> None:
         with self.metrics_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
+        if self.config.plot:
+            self.plot()
+
+    def plot(self) -> None:
+        """Redraw learning_curve.png from the rows (atomically)."""
+        if not self.rows:
+            return
+        row = self.rows[-1]
         from common.plots import plot_learning_curve
 
         tmp = self.plot_path.with_name("learning_curve.tmp.png")

@@ -1,0 +1,192 @@
+"""The serial topology: the actor, supervisor (with its safety oracle), learner and evaluator cores
+over an in-process bus in one process, one env step at a time in a fixed order.
+
+The very cores that `proctor up` runs behind Zenoh shells (services/*/core.py, oracle.py) are wired
+here over `common.bus.InProcessBus`, so `proctor train` is the distributed system with the network
+taken out: deterministic, and the reference that `proctor up --sync` must reproduce transition for
+transition. Per env step:
+
+1. actor: publish `state` (its current observation);
+2. supervisor: count the step for the budget, end expired leases, let the oracle decide on that
+   state (take over, command, release) -> `control` and `cmd`, then `leases`;
+3. actor: take the controls and commands, step once (the policy's action, or the command that
+   answers this state), drain its outbox -> `transitions`;
+4. learner: ingest, do the updates owed by the update-to-data ratio (`LearnerService.train`) ->
+   `weights` when due, which the actor loads before its next step and the evaluator keeps;
+5. evaluator: evaluate the newest weights once they reach the next evaluation mark.
+
+Time never decides anything here: `now` is a logical clock, `env_steps * period`, so deadlines,
+lease TTLs and heartbeats behave as they would for a robot stepping at the task's control period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common.bus import InProcessBus
+from common.protocol import Keys
+
+#: The actor's id in the serial topology (and in `proctor up --actors 1`)
+ACTOR_ID = "actor-0"
+
+
+@dataclass
+class SerialConfig:
+    """One run of the serial topology; every field is resolved (no None but `eval_episode_steps`)."""
+
+    task: str
+    method: str
+    steps: int
+    seed: int
+    budget: int
+    demo_steps: int
+    eval_every: int
+    eval_episodes: int
+    eval_episode_steps: int | None
+    utd: float
+    learning_starts: int
+    weights_every: int
+    operator_noise: float
+    operator_delay: int
+    run_dir: str
+    period: float = 0.05
+    """the logical clock's step (the task's control period), seconds"""
+    learner: dict = field(default_factory=dict)
+
+
+class SerialRun:
+    """The cores of one run and the order that ticks them (see the module docstring)."""
+
+    def __init__(self, cfg: SerialConfig):
+        from pathlib import Path
+
+        from common.operators import OperatorQuality
+        from common.tasks import task_spec
+        from services.actor.core import ActorConfig, ActorCore
+        from services.evaluator.core import EvaluatorConfig, EvaluatorCore
+        from services.learner.core import LearnerService, LearnerServiceConfig
+        from services.supervisor.core import Supervisor, SupervisorConfig
+
+        self.cfg = cfg
+        self.spec = spec = task_spec(cfg.task)
+        self.dir = Path(cfg.run_dir)
+        self.keys = K = Keys()
+        self.bus = bus = InProcessBus(trust=("weights",))
+        self.now = 0.0
+        self.actor = ActorCore(ActorConfig(actor_id=ACTOR_ID, task=spec.name, seed=cfg.seed, batch_size=1))
+        self.supervisor = Supervisor(SupervisorConfig(budget=cfg.budget, total_steps=cfg.steps, actors=(ACTOR_ID,)))
+        self.oracle = None
+        if cfg.budget > 0 or cfg.demo_steps > 0:
+            from services.supervisor.oracle import SafetyOracle
+
+            self.oracle = SafetyOracle(spec.name, self.supervisor.schedule, trigger=spec.make_trigger(),
+                                       quality=OperatorQuality(cfg.operator_noise, cfg.operator_delay), seed=cfg.seed)
+        self.learner = LearnerService(
+            LearnerServiceConfig(task=spec.name, method=cfg.method, seed=cfg.seed, steps=cfg.steps, utd=cfg.utd,
+                                 weights_every=cfg.weights_every, learning_starts=cfg.learning_starts,
+                                 run_dir=str(self.dir / "learner"), learner=dict(cfg.learner)),
+            spec.obs_dim, spec.act_dim)
+        self.evaluator = EvaluatorCore(EvaluatorConfig(
+            task=spec.name, episodes=cfg.eval_episodes, episode_steps=cfg.eval_episode_steps or 0,
+            every_env_steps=cfg.eval_every, plot=False, run_dir=str(self.dir)))
+        self.rows: list[dict] = []
+        self.events: list[dict] = []
+        self.last_human_env_step = 0
+        self.train_episodes = self.train_camera_losses = self.train_successes = 0
+
+        a = ACTOR_ID
+        bus.subscribe(K.control(a), "control", lambda key, m: self.actor.on_control(m, self.now))
+        bus.subscribe(K.cmd(a), "cmd", lambda key, m: self.actor.on_cmd(m, self.now))
+        bus.subscribe(K.weights, "weights", lambda key, m: self.actor.on_weights(m))
+        bus.subscribe(K.weights, "weights", lambda key, m: self.evaluator.on_weights(m))
+        bus.subscribe(K.state("*"), "state", self._supervise)
+        bus.subscribe(K.transitions("*"), "transitions", self._learn)
+        bus.subscribe(K.leases, "leases", lambda key, m: self.evaluator.on_leases(m))
+        bus.subscribe(K.interventions, "intervention", lambda key, m: self.events.append(m))
+
+    # ------------------------------------------------------------------ the roles' handlers
+
+    def _supervise(self, key: str, state: dict) -> None:
+        sup, now = self.supervisor, self.now
+        controls = sup.on_state(state, now)
+        controls += sup.expire(now)
+        cmds = []
+        if self.oracle is not None:
+            out = self.oracle.step(state, sup, now)
+            controls += out.controls
+            cmds = out.cmds
+        for c in controls:
+            self.bus.publish(self.keys.control(c["actor"]), "control", c)
+        for m in cmds:
+            self.bus.publish(self.keys.cmd(m["actor"]), "cmd", m)
+        for ev in sup.pop_events():
+            self.bus.publish(self.keys.interventions, "intervention", ev)
+        self.bus.publish(self.keys.leases, "leases", sup.leases_message(now))
+
+    def _learn(self, key: str, batch: dict) -> None:
+        learner = self.learner
+        learner.on_transitions(batch)
+        while True:
+            if learner.train(self.now):
+                self.bus.publish(self.keys.weights, "weights", learner.weights_message())
+            if learner.updates_due() == 0:
+                break
+
+    # ------------------------------------------------------------------ one env step
+
+    def env_step(self) -> dict | None:
+        """One env step in the module docstring's order; the metrics row if an evaluation ran."""
+        actor, bus = self.actor, self.bus
+        self.now = actor.env_steps * self.cfg.period
+        bus.publish(self.keys.state(ACTOR_ID), "state", actor.state_message(self.now))
+        bus.deliver()
+        episode = actor.episode
+        if not actor.tick(self.now):
+            raise RuntimeError(f"the actor did not step in mode {actor.mode} (serial topology: it always must)")
+        if actor.last_human:
+            self.last_human_env_step = actor.env_steps
+        if actor.episode != episode:
+            self.train_episodes += 1
+            self.train_camera_losses += bool(actor.last_episode.get("camera_lost"))
+            self.train_successes += bool(actor.last_episode.get("is_success"))
+        for batch in actor.drain(self.now, force=True):
+            bus.publish(self.keys.transitions(ACTOR_ID), "transitions", batch)
+        bus.deliver()
+        row = self.evaluator.evaluate_latest(self.now)
+        if row is not None:
+            row.update(self._row_extras())
+            self.rows.append(row)
+        return row
+
+    def _row_extras(self) -> dict:
+        m = self.learner.learner.metrics()
+        budget = self.supervisor.budget()
+        return {
+            "interventions": budget["used"], "demo_steps": 0, "actor_env_steps": self.actor.env_steps,
+            "train_episodes": self.train_episodes, "train_camera_losses": self.train_camera_losses,
+            "train_successes": self.train_successes,
+            "human_buffer": m["replay/human"], "agent_buffer": m["replay/agent"],
+            **{k: v for k, v in m.items() if not k.startswith("replay/") and k != "policy_version"},
+        }
+
+    # ------------------------------------------------------------------ the run's figures
+
+    def summary_fields(self) -> dict:
+        """The fields of `summary.json` that both topologies write (digests of replay and weights)."""
+        from common.learner import weights_sha256
+
+        learner = self.learner.learner
+        return {
+            "env_steps": self.actor.env_steps,
+            "human_steps": self.actor.human_steps,
+            "demo_steps": 0,
+            "last_human_env_step": self.last_human_env_step,
+            "budget": self.supervisor.schedule.budget,
+            "final_return": self.rows[-1]["return_mean"] if self.rows else None,
+            "replay_sha256": learner.replay.digest.hex(),
+            "weights_sha256": weights_sha256(learner.weights()),
+            "policy_version": learner.policy_version,
+        }
+
+    def close(self) -> None:
+        self.actor.close()
+        self.supervisor.close()
