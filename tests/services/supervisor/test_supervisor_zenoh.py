@@ -249,3 +249,121 @@ def test_process_exits_cleanly_on_sigterm(router, client, tmp_path):
     assert "exit" in lines[-1]
     assert json.loads((tmp_path / "config.json").read_text())["id"] == "sigterm"
     assert "start" in (tmp_path / "interventions.jsonl").read_text()
+
+
+def test_cli_method_sac_gets_no_budget():
+    import argparse
+
+    parse = add_arguments(argparse.ArgumentParser()).parse_args
+    assert config_from_args(parse(["--method", "sac", "--budget", "500"]))[0].budget == 0
+    assert config_from_args(parse(["--method", "sac", "--task", "gauze_retrieve"]))[0].budget == 0
+    assert config_from_args(parse(["--method", "hi_sac", "--budget", "700"]))[0].budget == 700
+    assert config_from_args(parse([]))[0].budget == 500  # gail_sac, the task's default
+
+
+class ScriptedActor:
+    """The actor's side of the contract, by hand: follows controls, takes one step per fresh command,
+    reports cumulative env and human steps."""
+
+    def __init__(self, session, env_steps):
+        self.pub = session.declare_publisher(K.state("a0"))
+        self.seq, self.env_steps, self.human_steps = 0, env_steps, 0
+        self.mode, self.station, self.epoch, self.last_cmd = "agent", NO_STATION, 0, 0
+
+    def follow(self, control):
+        self.mode, self.station, self.epoch, self.last_cmd = control["mode"], control["station"], control["epoch"], 0
+
+    def publish(self, obs):
+        self.seq += 1
+        self.pub.put(encode("state", {
+            "actor": "a0", "seq": self.seq, "sent": time.time(), "task": "active_track", "obs": obs,
+            "mode": self.mode, "epoch": self.epoch, "station": self.station, "episode": 0, "step": self.seq,
+            "env_steps": self.env_steps, "policy_version": 0, "info": {"human_steps": self.human_steps}}))
+
+    def take_commands(self, cmds, n, obs):
+        """Step on `n` fresh commands of the current epoch, publishing a state after each."""
+        for _ in range(n):
+            m = wait_for(cmds, lambda m: m["epoch"] == self.epoch and m["seq"] > self.last_cmd)
+            self.last_cmd = m["seq"]
+            self.env_steps += 1
+            self.human_steps += 1
+            self.publish(obs)
+
+
+def spawn_supervisor(ep, run_dir, client):
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.supervisor.main", "--router", ep, "--id", "durable", "--actors", "a0",
+         "--budget", "100", "--total-steps", "10000", "--ttl", "5", "--run-dir", str(run_dir)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        if list(client.liveliness().get(K.alive("supervisor", "durable"), timeout=1.0)):
+            return proc
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    proc.kill()
+    raise AssertionError("the supervisor process never declared its liveliness token")
+
+
+@pytest.mark.timeout(180)
+def test_supervisor_killed_with_sigkill_restarts_from_its_run_dir(router, client, tmp_path):
+    import json
+    import signal
+
+    ep, _ = router
+    controls, csub = collect(client, K.control("a0"), "control")
+    cmds, msub = collect(client, K.cmd("a0"), "cmd")
+    events, esub = collect(client, K.interventions, "intervention")
+    leases, lsub = collect(client, K.leases, "leases")
+    edge, centre = np.zeros(10, np.float32), np.zeros(10, np.float32)
+    edge[6], edge[7], centre[6] = 1.0, 0.85, 1.0  # near the image edge: the oracle takes over
+    actor = ScriptedActor(client, env_steps=2_000)  # allowance(2,000) = 64 of 100
+    procs = [spawn_supervisor(ep, tmp_path, client)]
+    try:
+        actor.publish(edge)
+        first = wait_for(controls, lambda c: c["mode"] == "human" and c["station"] == ORACLE, timeout=20)
+        actor.follow(first)
+        actor.take_commands(cmds, 15, edge)  # 15 oracle steps under the first lease
+        procs[0].send_signal(signal.SIGKILL)  # mid-lease, no chance to save anything more
+        procs[0].wait(20)
+
+        procs.append(spawn_supervisor(ep, tmp_path, client))
+        back = wait_for(controls, lambda c: c["epoch"] > first["epoch"], timeout=20)
+        assert back["mode"] == "agent" and back["station"] == NO_STATION  # the old lease is over
+        actor.follow(back)
+        actor.publish(centre)  # the actor reports its counters to the new supervisor
+        m = wait_for(leases, lambda m: m["budget"]["used"] == 15, timeout=20)
+        assert m["budget"]["oracle_steps"] == 15 and m["leases"][0]["epoch"] == back["epoch"]
+
+        actor.publish(edge)  # help again: a new lease, above every epoch granted before
+        second = wait_for(controls, lambda c: c["mode"] == "human" and c["epoch"] > back["epoch"], timeout=20)
+        actor.follow(second)
+        actor.take_commands(cmds, 5, edge)
+        wait_for(leases, lambda m: m["budget"]["used"] == 20, timeout=20)
+        procs[1].send_signal(signal.SIGTERM)
+        out, err = procs[1].communicate(timeout=30)
+        assert procs[1].returncode == 0, err
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+        for s in (csub, msub, esub, lsub):
+            s.undeclare()
+        actor.pub.undeclare()
+    exit_stats = [json.loads(x) for x in out.splitlines() if x.startswith("{")][-1]["exit"]
+    assert exit_stats["budget"]["used"] == 20 and exit_stats["restored"]["ended_leases"][0]["epoch"] == first["epoch"]
+    # the intervention log went on across the kill: nothing lost, nothing twice
+    logged = [(e["event"], e["epoch"]) for e in
+              (json.loads(x) for x in (tmp_path / "interventions.jsonl").read_text().splitlines())]
+    assert logged == [("start", first["epoch"]), ("expired", first["epoch"]), ("start", second["epoch"])]
+    published = []
+    while not events.empty():
+        e = events.get()
+        published.append((e["event"], e["epoch"]))
+    assert published == logged
+    state = [json.loads(x) for x in (tmp_path / "supervisor-state.jsonl").read_text().splitlines()][-1]
+    assert state["used"] == 20 and state["actors"]["a0"]["lease"]["epoch"] == second["epoch"]
