@@ -202,6 +202,8 @@ class Journal:
         self._state = open(self.state_path, "a")
         self._log = open(self.log_path, "a")
         self.recovered = self._recover_log()
+        self.logged = len(self.events)
+        """events in the log (`events` is the log as read on open, for the restore)"""
 
     def _recover_log(self) -> list[dict]:
         """Append the last snapshot's events that the log lacks (killed between the two writes)."""
@@ -220,7 +222,7 @@ class Journal:
         self._append(self._state, [{**snapshot, "pending": events}])
         if events:
             self._append(self._log, events)
-            self.events += events
+            self.logged += len(events)
         self._records += 1
         if self._records >= self.compact_after:
             self._compact({**snapshot, "pending": []})
@@ -289,7 +291,7 @@ class Supervisor:
 
     def durable_state(self) -> dict:
         """The snapshot of what must survive a restart (docs/architecture.md, "Supervisor")."""
-        logged = len(self.journal.events) if self.journal else 0
+        logged = self.journal.logged if self.journal else 0
         return {
             "format": STATE_FORMAT, "sent": self.wall(),
             "budget": self.schedule.budget, "total_steps": self.schedule.total_steps, "window": self.schedule.window,
@@ -357,7 +359,9 @@ class Supervisor:
         for k, v in snap.get("used_by_kind", {}).items():
             self.used_by_kind[k] = int(v)
         for actor, d in snap["actors"].items():
-            rec = self.actors.setdefault(actor, ActorRecord(actor))
+            rec = self._record(actor)
+            if rec is None:  # no longer among the expected actors
+                continue
             rec.epoch = int(d["epoch"])
             rec.env_steps = int(d["env_steps"])
             rec.last_env_steps = None if d["last_env_steps"] is None else int(d["last_env_steps"])
@@ -376,7 +380,9 @@ class Supervisor:
     def _apply_log(self, events: list[dict]) -> None:
         """Epochs at least the log's; a lease open in the log (and not ended there) is current."""
         for ev in events:
-            rec = self.actors.setdefault(ev["actor"], ActorRecord(ev["actor"]))
+            rec = self._record(ev["actor"])
+            if rec is None:
+                continue
             epoch = int(ev["epoch"])
             if ev["event"] == "start" and epoch > rec.epoch:
                 rec.lease = Lease(ev["actor"], ev["station"], ev["kind"], epoch, granted=0.0, expires=0.0)

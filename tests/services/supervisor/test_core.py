@@ -375,3 +375,15 @@ def test_no_oracle_start_after_the_window_and_a_running_oracle_lease_ends_at_its
     r = sup.takeover(req(station=ORACLE, kind="oracle"), 0.3)[0]
     assert not r["granted"] and r["reason"] == "intervention window closed"
     assert sup.used == 100 < 1_000
+
+
+def test_state_file_is_compacted_to_its_last_snapshot_and_still_restores(tmp_path):
+    from services.supervisor.core import Journal
+
+    j = Journal(str(tmp_path), compact_after=3)
+    for used in range(1, 8):
+        j.write({"format": 1, "used": used, "events": 0, "actors": {}}, [])
+    rows = snapshots(tmp_path)
+    assert len(rows) <= 3 and rows[-1]["used"] == 7
+    j.close()
+    assert Journal(str(tmp_path)).snapshot["used"] == 7
