@@ -90,6 +90,15 @@ def cmd_bench_transport(args) -> int:
     return 0
 
 
+def cmd_bench_stations(args) -> int:
+    from services.bench import bench_stations
+
+    result = bench_stations(devices=tuple(args.devices.split(",")), repetitions=args.repetitions,
+                            deadline=args.deadline, steps=args.steps)
+    _emit(result, args.json)
+    return 0
+
+
 def cmd_secure_init(args) -> int:
     from common.security import write_deployment_secrets
 
@@ -200,6 +209,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--parts", default="ingest,weights,takeover")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=cmd_bench_transport)
+    stn = bench_sub.add_parser("stations", help="per device (joystick, keyboard, MTM): takeover -> first human step "
+                                                "and hold latency, real Station/supervisor/actor")
+    stn.add_argument("--devices", default="joystick,keyboard,mtm")
+    stn.add_argument("--repetitions", type=int, default=3, help="trials per device (medians reported)")
+    stn.add_argument("--deadline", type=float, default=0.1, help="the actor's command deadline (s)")
+    stn.add_argument("--steps", type=int, default=60, help="human steps driven per trial")
+    stn.add_argument("--json", action="store_true")
+    stn.set_defaults(func=cmd_bench_stations)
     lb = bench_sub.add_parser("learner", help="gradient steps/s of our SAC and GAIL-SAC beside stable-baselines3's SAC")
     lb.add_argument("--steps", type=int, default=25, help="gradient steps per timed block")
     lb.add_argument("--rounds", type=int, default=20, help="interleaved rounds (median reported)")

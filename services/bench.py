@@ -1,4 +1,5 @@
-"""`proctor bench transport --json`: the distributed system's figures, measured over a real router.
+"""`proctor bench transport --json` and `proctor bench stations --json`: the distributed system's
+figures, measured over a real router (stations: see the section at the end).
 
 Every part runs real services as separate processes on loopback (an embedded `proctor router`,
 `proctor learner`, `proctor supervisor`, `proctor actor`) and measures from outside, as a user would:
@@ -26,7 +27,7 @@ import sys
 import tempfile
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 from pathlib import Path
 
 import numpy as np
@@ -682,8 +683,9 @@ def bench_stations(devices=("joystick", "keyboard", "mtm"), repetitions: int = 3
                     for i in range(repetitions):
                         workdir = tempfile.mkdtemp(dir=tmp)
                         kw = {"router": endpoint} if device == "mtm" else {}
-                        trials.append(station_trial(endpoint, OPERATORS[device](workdir, **kw), actor, prefix=prefix,
-                                                    station_id=f"bench-{device}-{i}", steps=steps))
+                        with redirect_stdout(sys.stderr):  # the station's own lines: stdout stays JSON
+                            trials.append(station_trial(endpoint, OPERATORS[device](workdir, **kw), actor,
+                                                        prefix=prefix, station_id=f"bench-{device}-{i}", steps=steps))
                     result["devices"][device] = _station_summary(trials)
     return result
 
@@ -696,6 +698,7 @@ def _station_summary(trials: list[dict]) -> dict:
         "takeover_to_first_human_step_ms": med_ms("takeover_to_first_step"),
         "engage_input_to_first_human_step_ms": med_ms("engage_to_first_step"),
         "hold_after_release_ms": med_ms("hold_after_release"),
+        "hold_after_release_ms_each": [round(1e3 * t["hold_after_release"], 1) for t in trials],
         "hold_after_last_human_step_ms": med_ms("hold_after_last_step"),
         "back_to_agent_after_hold_ms": med_ms("back_to_agent_after_hold"),
         "human_step_period_ms": med_ms("step_period"),

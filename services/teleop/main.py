@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import queue
 import sys
@@ -55,6 +56,8 @@ NO_ANSWER = "no supervisor answered"
 #: the reason when no reply comes although a supervisor is alive: most likely an access-list denial
 DENIED = ("no reply on {key} although the supervisor is alive ({alive}): most likely the router's access list "
           "denies {who} a query there")
+#: seconds since the last control of our actor within which the supervisor counts as alive
+CONTROL_ALIVE = 2.0
 #: sleep of the control loop when there is nothing to do (the state channel is polled)
 POLL = 0.0005
 #: seconds a held actor stays leased to a person's station, waiting for the operator to re-engage
@@ -145,6 +148,7 @@ class Station:
         """(wall time, what): takeover (query sent), granted, hold_let_go, hold_late, released"""
         self._no_answer = False  # the last takeover got no reply at all
         self._last_read_empty = False  # the device's last read gave no action (no operator input)
+        self._control_at = -math.inf  # monotonic time of the last control of our actor (the supervisor's)
         self._stop = threading.Event()
         self._controls: queue.SimpleQueue = queue.SimpleQueue()
 
@@ -172,7 +176,7 @@ class Station:
             return EXIT_ERROR
         with session:
             states = session.declare_subscriber(k.state(actor), zenoh.handlers.RingChannel(1))
-            session.declare_subscriber(k.control(actor), lambda s: self._controls.put(s.payload.to_bytes()))
+            session.declare_subscriber(k.control(actor), self._on_control_sample)
             self._cmd_pub = session.declare_publisher(
                 k.cmd(actor), congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
@@ -368,13 +372,16 @@ class Station:
         return False
 
     def _no_answer_reason(self, session) -> str:
-        """NO_ANSWER, or, when a supervisor's liveliness token is visible, the likely access-list denial."""
+        """NO_ANSWER, or, when the supervisor shows it is alive (its liveliness token, or its control
+        of our actor, republished every 0.5 s, within CONTROL_ALIVE s), the likely access-list denial."""
         key = self.keys.alive("supervisor", "*")
         try:
             alive = [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=1.0) if r.ok is not None]
-        except Exception as exc:  # cannot tell: keep the plain reason
+        except Exception as exc:  # cannot tell from liveliness
             log.debug("liveliness query %s failed: %s", key, exc)
             alive = []
+        if not alive and time.monotonic() - self._control_at <= CONTROL_ALIVE:
+            alive = [f"its control on {self.keys.control(self.core.actor_id)}"]
         if not alive:
             return NO_ANSWER
         who = f"user {self.tc.user!r}" if self.tc.user else "this session (no user name)"
@@ -424,6 +431,11 @@ class Station:
 
         self.view = StationView(renderer, poll_frame, lambda: self.latest, status,
                                 DEFAULT_RATE.get(self.view_kind, 5.0)).start()
+
+    def _on_control_sample(self, sample) -> None:
+        """Zenoh callback: queue the control; its arrival shows a live supervisor."""
+        self._control_at = time.monotonic()
+        self._controls.put(sample.payload.to_bytes())
 
     def _drain_controls(self, now: float) -> None:
         while True:

@@ -184,8 +184,17 @@ def test_reset_requires_a_fresh_press_and_buttons_map():
     np.testing.assert_array_equal(m.action(0.0), [0, 0, 1])
     m.feed(button(0, 1), now=0.01)  # A pressed: jaw +1 - 2 = -1
     np.testing.assert_array_equal(m.action(0.01), [0, 0, -1])
+    m.reset(keep_engaged=True)  # the lease this press asked for: the engagement carries over
+    assert m.engaged and not m.need_release
+    np.testing.assert_array_equal(m.action(0.015), [0, 0, -1])
     m.reset()  # a new lease with the enable button still held
     assert m.action(0.02) is None and m.need_release
+    m.reset(keep_engaged=True)  # nothing to carry over once disengaged
+    assert not m.engaged
+    m.feed(button(4, 1), now=0.03)  # still held: no fresh press
+    assert m.action(0.03) is None
+    m.feed(button(4, 0) + button(4, 1), now=0.04)  # released and pressed again
+    assert m.engaged
     with pytest.raises(ValueError):
         JoystickConfig(axes=[AxisMap(0, 3)])
     with pytest.raises(ValueError):

@@ -81,6 +81,21 @@ def test_disengage_gives_one_stop_then_none_and_reset_needs_engage():
     m.on_key("space", 0.4)
     m.reset()  # new lease
     assert not m.engaged and m.action(0.4) is None
+
+
+def test_the_engagement_that_asked_for_a_lease_carries_over():
+    m = KeyboardMapper("active_track")
+    m.on_key("space", 0.0)
+    assert m.engaged and not m.driving(0.0)  # engaged, but no key: not asking to drive yet
+    m.on_key("a", 0.0)
+    assert m.driving(0.1)  # first press counts as held for first_hold (0.5 s)
+    m.reset(keep_engaged=True)  # the lease that key asked for
+    assert m.engaged and m.driving(0.2) and m.action(0.2)[0] == 0.5
+    assert not m.driving(0.6)  # the key was let go
+    m.reset()  # any other lease: space again
+    assert not m.engaged and not m.driving(0.6)
+    m.on_key("a", 0.7)
+    assert m.action(0.7) is None
     m.on_key("space", 0.5)
     m.on_key("d", 0.5)
     m.fault("keyboard error: test")

@@ -519,3 +519,30 @@ def test_mtm_latency_helper_runs():
         assert r["received"] == 50 and r["lost"] == 0, r
         assert 0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
         print(r)
+
+
+def test_a_message_of_another_type_is_rejected_naming_the_expected_type(router, caplog):
+    """A PoseStamped (or an empty String) on the presence topic is not read as a Joy: the
+    rejection says which type was expected, and the device keeps running."""
+    assert joy_cdr(1.0, 1)  # rosbags' Joy reads fine ...
+    assert mtm.decode_joy(joy_cdr(1.0, 1)).buttons == (1,)
+    for payload in (pose_cdr(1.0, (0.1, 0.2, 0.3)), gripper_cdr(1.0, 0.5), b"\x00\x01\x00\x00"):
+        with pytest.raises(mtm.CdrError, match="not a sensor_msgs/msg/Joy"):
+            mtm.decode_joy(payload)
+    with pytest.raises(mtm.CdrError, match="not a geometry_msgs/msg/PoseStamped"):
+        mtm.decode_pose_stamped(joy_cdr(1.0, 1))
+    with open_session(TransportConfig(router=router)) as dvrk_session:
+        dvrk = FakeDvrk(dvrk_session, "bridge")
+        device = MTMDevice("active_track", router=router, initial_query=0)
+        try:
+            time.sleep(0.2)  # subscriptions reach the router
+            with caplog.at_level("WARNING", logger="proctor.teleop.mtm.MTMR"):
+                dvrk.put("presence", pose_cdr(1.0, (0.1, 0.2, 0.3)))
+                wait_until(lambda: device.rejects.snapshot().get("malformed_presence") == 1, "wrong type rejected")
+            assert "console/operator_present: not a sensor_msgs/msg/Joy" in caplog.text, caplog.text
+            assert not device.engaged
+            put = Driver(device, dvrk)
+            put("presence", 1)  # the right type still works
+            assert device.engaged
+        finally:
+            device.close()

@@ -1,6 +1,7 @@
 """Teleop station: StationCore and devices as units, then `proctor attach` logic over real Zenoh
 against an actor thread and a fake supervisor (tests/services/teleop/conftest.py)."""
 import argparse
+import math
 import threading
 import time
 
@@ -325,3 +326,120 @@ def test_a_person_s_station_waits_for_the_operator_and_hands_back_after_letting_
         thread.join(10)
         assert result["rc"] == EXIT_OK
         assert [e[0] for e in supervisor.events][:3] == ["grant", "released", "grant"]
+
+
+# --------------------------------------------------------------------------- clear words
+
+
+@pytest.fixture
+def acl_router(tmp_path):
+    """A router with usrpwd users (station, actor, supervisor) whose access list denies user 'actor'
+    queries on the takeover key (everything else allowed): a station logged in as 'actor' is denied."""
+    import zenoh
+
+    from common.transport import free_tcp_endpoint, router_config
+
+    creds = tmp_path / "credentials.txt"
+    users = {"station": "pw-station", "actor": "pw-actor", "supervisor": "pw-supervisor"}
+    creds.write_text("".join(f"{u}:{p}\n" for u, p in users.items()))
+    endpoint = free_tcp_endpoint()
+    extra = {
+        "transport/auth/usrpwd": {"user": "router", "password": "pw-router", "dictionary_file": str(creds)},
+        "access_control": {
+            "enabled": True, "default_permission": "allow",
+            "rules": [{"id": "no_takeover", "permission": "deny", "flows": ["egress", "ingress"],
+                       "messages": ["query"], "key_exprs": [K.takeover]}],
+            "subjects": [{"id": "actors", "usernames": ["actor"]}],
+            "policies": [{"rules": ["no_takeover"], "subjects": ["actors"]}]},
+    }
+    with zenoh.open(router_config(endpoint, extra)):
+        yield endpoint, users
+
+
+def _as(endpoint, users, user):
+    return TransportConfig(router=endpoint, user=user, password=users[user])
+
+
+def _supervisor_thread(tc):
+    from services.supervisor.core import SupervisorConfig
+    from services.supervisor.main import SupervisorService
+
+    svc = SupervisorService(SupervisorConfig(), tc, oracle=False)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: svc.run(stop), daemon=True)
+    t.start()
+    assert svc.ready.wait(20), "supervisor did not come up"
+    return stop, t
+
+
+def _actor_thread(tc):
+    from services.actor.core import ActorConfig
+    from services.actor.main import ActorService
+
+    svc = ActorService(ActorConfig(actor_id="a1", task="active_track", seed=1), tc)
+    t = threading.Thread(target=svc.run, daemon=True)
+    t.start()
+    assert svc.ready.wait(20), "actor did not come up"
+    return svc, t
+
+
+def test_no_reply_with_a_live_supervisor_names_the_likely_access_list_denial(acl_router, capsys):
+    endpoint, users = acl_router
+    actor, actor_thread = _actor_thread(_as(endpoint, users, "station"))
+    stop, sup_thread = _supervisor_thread(_as(endpoint, users, "supervisor"))
+    try:
+        allowed = Station("s-ok", "a1", "scripted", _as(endpoint, users, "station"), steps=3, reengage=0, wait=10.0)
+        assert allowed.run() == EXIT_OK  # the same setup works for an allowed user
+        denied = Station("s-denied", "a1", "scripted", _as(endpoint, users, "actor"), steps=3, reengage=0,
+                         wait=1.0, reply_timeout=1.0)
+        assert denied.run() == EXIT_REFUSED
+        reason = denied.core.reason
+        assert reason.startswith(f"no reply on {K.takeover} although the supervisor is alive"), reason
+        assert "access list" in reason and "user 'actor'" in reason, reason
+        assert f"refused: {reason}" in capsys.readouterr().out
+    finally:
+        stop.set()
+        sup_thread.join(20)
+    # the supervisor gone: no reply is no longer read as a denial
+    denied = Station("s-denied", "a1", "scripted", _as(endpoint, users, "actor"), steps=3, reengage=0,
+                     wait=1.0, reply_timeout=1.0)
+    assert denied.run() == EXIT_REFUSED and denied.core.reason == "no supervisor answered"
+    actor.stop()
+    actor_thread.join(20)
+
+
+class StuckDevice(PersonDevice):
+    """A person's device that stays engaged and gives actions, but only every few states: the
+    actor holds although the operator never let go."""
+
+    def __init__(self, task):
+        super().__init__(task)
+        self.reads = 0
+
+    def read(self, state):
+        self.reads += 1
+        if self.engaged and self.reads > 20:
+            time.sleep(0.5)  # the station stalls: our command comes after the deadline
+        return super().read(state)
+
+
+def test_hold_while_engaged_says_commands_came_late_and_needs_a_fresh_engagement(
+        router, session, supervisor, actor_factory, capsys):
+    states = States(session)
+    with actor_factory(deadline=0.2, step_rate_hz=200):
+        states.wait_for(lambda s: s["env_steps"] > 0, what="actor running")
+        devices = []
+        st = station(router, duration=30.0, reengage=0,
+                     device_factory=lambda task: devices.append(StuckDevice(task)) or devices[-1])
+        thread, result = in_thread(st.run)
+        states.wait_for(lambda s: s["env_steps"] > 0 and devices, what="device built")
+        devices[0].engaged = True
+        states.wait_for(lambda s: s["mode"] == "hold", timeout=20, what="hold while engaged")
+        states.wait_for(lambda s: s["mode"] == "agent" and s["epoch"] == 2, timeout=20, what="handed back")
+        assert not devices[0].engaged  # the late lease's engagement did not carry over
+        st.stop()
+        thread.join(10)
+    out = capsys.readouterr().out
+    assert "our commands came late" in out and "operator let go" not in out, out
+    assert [e for _, e in st.events if e.startswith("hold")] == ["hold_late"]
+    assert result["rc"] == EXIT_OK
