@@ -135,10 +135,19 @@ class SerialRun:
 
     def env_step(self) -> dict | None:
         """One env step in the module docstring's order; the metrics row if an evaluation ran."""
-        actor, bus = self.actor, self.bus
+        self.observe()
+        return self.act()
+
+    def observe(self) -> None:
+        """Steps 1-2: the actor's state goes out and the supervisor answers it (controls, commands)."""
+        actor = self.actor
         self.now = actor.env_steps * self.cfg.period
-        bus.publish(self.keys.state(ACTOR_ID), "state", actor.state_message(self.now))
-        bus.deliver()
+        self.bus.publish(self.keys.state(ACTOR_ID), "state", actor.state_message(self.now))
+        self.bus.deliver()
+
+    def act(self) -> dict | None:
+        """Steps 3-5: the actor steps, the learner trains, the evaluator evaluates when due."""
+        actor, bus = self.actor, self.bus
         episode = actor.episode
         if not actor.tick(self.now):
             raise RuntimeError(f"the actor did not step in mode {actor.mode} (serial topology: it always must)")
@@ -156,6 +165,19 @@ class SerialRun:
             row.update(self._row_extras())
             self.rows.append(row)
         return row
+
+    def can_checkpoint(self) -> bool:
+        """Between `observe` and `act` at an episode start with no lease held: the state there is
+        small (no operator mid-segment, no command pending) and exactly restorable."""
+        return (self.actor.step == 0 and self.supervisor.lease(ACTOR_ID) is None
+                and self.actor.pending_action is None and self.bus.pending == 0)
+
+    def finish(self) -> None:
+        """The end of the run: the intervention log and the learning curve into the run directory."""
+        import json
+
+        with (self.dir / "interventions.jsonl").open("w") as f:
+            f.writelines(json.dumps(ev) + "\n" for ev in self.events)
 
     def _row_extras(self) -> dict:
         m = self.learner.learner.metrics()
@@ -187,6 +209,95 @@ class SerialRun:
             "policy_version": learner.policy_version,
         }
 
+    # ------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict:
+        """Every core's state and random stream at a `can_checkpoint()` point (see proctor/train.py)."""
+        if not self.can_checkpoint():
+            raise RuntimeError("the serial run can only be checkpointed at an episode start with no lease held")
+        return {
+            "actor": actor_state(self.actor),
+            "supervisor": self.supervisor.durable_state(),
+            "oracle": oracle_state(self.oracle) if self.oracle is not None else None,
+            "learner": self.learner.state_dict(),
+            "rows": list(self.rows), "events": list(self.events),
+            "counters": {"last_human_env_step": self.last_human_env_step, "train_episodes": self.train_episodes,
+                         "train_camera_losses": self.train_camera_losses, "train_successes": self.train_successes},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        load_actor_state(self.actor, state["actor"])
+        self.supervisor._load_snapshot(state["supervisor"])
+        if self.oracle is not None:
+            load_oracle_state(self.oracle, state["oracle"])
+        self.learner.load_state_dict(state["learner"])
+        self.rows, self.events = list(state["rows"]), list(state["events"])
+        for name, value in state["counters"].items():
+            setattr(self, name, value)
+        self.now = self.actor.env_steps * self.cfg.period
+
     def close(self) -> None:
         self.actor.close()
         self.supervisor.close()
+
+
+# ---------------------------------------------------------------------- core states
+# What a serial checkpoint needs of the actor and the oracle at an episode start with no lease.
+
+#: ActorCore attributes not saved as they are: rebuilt (env, cfg), or saved their own way
+_ACTOR_SKIP = {"env", "cfg", "policy", "rng", "rejects", "stats", "_wall", "obs", "last_info", "step",
+               "episode_return", "_rows", "_row_times"}
+
+
+def actor_state(actor) -> dict:
+    """The actor's counters, control state, random streams and loaded policy (no transitions may wait)."""
+    import copy
+
+    if actor._rows:
+        raise RuntimeError("the actor's outbox must be drained before a checkpoint")
+    plain = {k: copy.deepcopy(v) for k, v in vars(actor).items() if k not in _ACTOR_SKIP}
+    policy = None
+    if actor.policy is not None:
+        policy = {"weights": {k: v.detach().numpy().copy() for k, v in actor.policy.actor.state_dict().items()},
+                  "hidden": list(actor.policy.actor.hidden), "gen": actor.policy._gen.get_state()}
+    return {"plain": plain, "rng": actor.rng.bit_generator.state, "stats": dict(actor.stats),
+            "rejects": actor.rejects.snapshot(), "policy": policy}
+
+
+def load_actor_state(actor, state: dict) -> None:
+    from common.learner import Policy
+
+    for k, v in state["plain"].items():
+        setattr(actor, k, v)
+    actor.rng.bit_generator.state = state["rng"]
+    actor.stats.clear()
+    actor.stats.update(state["stats"])
+    for reason, n in state["rejects"].items():
+        actor.rejects.counts[reason] += n
+    p = state["policy"]
+    if p is not None:
+        actor.policy = Policy(actor.obs_dim, actor.act_dim, tuple(p["hidden"]), seed=actor.seed)
+        actor.policy.load_weights(p["weights"])
+        actor.policy._gen.set_state(p["gen"])
+    actor._begin_episode()  # the env at the start of the saved episode (resets are seeded per episode)
+
+
+def oracle_state(oracle) -> dict:
+    import copy
+
+    tracks = {}
+    for actor, tr in oracle.tracks.items():
+        fields = {k: copy.deepcopy(v) for k, v in vars(tr).items() if k != "operator"}
+        tracks[actor] = {"fields": fields, "operator_rng": tr.operator.rng.bit_generator.state}
+    counters = {k: getattr(oracle, k) for k in ("takeovers", "refusals", "releases", "resent", "ignored")}
+    return {"tracks": tracks, "counters": counters}
+
+
+def load_oracle_state(oracle, state: dict) -> None:
+    for actor, saved in state["tracks"].items():
+        tr = oracle._track(actor)
+        for k, v in saved["fields"].items():
+            setattr(tr, k, v)
+        tr.operator.rng.bit_generator.state = saved["operator_rng"]
+    for k, v in state["counters"].items():
+        setattr(oracle, k, v)

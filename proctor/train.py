@@ -1,0 +1,222 @@
+"""`proctor train`: one run of the serial topology (proctor/serial.py), resumable, in a run directory.
+
+The run directory holds the resolved config (`config.json`), the evaluator's `metrics.jsonl`, the
+intervention log, a checkpoint (`checkpoint.pt`), `learning_curve.png` and, at the end,
+`summary.json` (the headline numbers plus the figures that both topologies write: env_steps,
+human_steps, demo_steps, last_human_env_step, final_return, replay_sha256, weights_sha256).
+Rerunning the same command resumes from the checkpoint and continues exactly as an uninterrupted
+run would: checkpoints are taken at episode starts while no lease is held, with every core's state
+and every random stream.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CHECKPOINT_NAME = "checkpoint.pt"
+CHECKPOINT_FORMAT = 2
+
+
+@dataclass
+class TrainConfig:
+    """One training run (a cell of an experiment: task × method × budget × seed)."""
+
+    task: str = "active_track"
+    """active_track or gauze_retrieve"""
+    method: str = "gail_sac"
+    """sac, hi_sac, ia_sac or gail_sac"""
+    steps: int | None = None
+    """env steps of the run (default: the task's, 10,000 ActiveTrack, 40,000 GauzeRetrieve)"""
+    seed: int = 0
+    budget: int | None = None
+    """human intervention steps (default: the task's, 500 / 1,000); 0 for sac"""
+    demo_steps: int | None = None
+    """initial full demonstration steps (default 0 / 200); 0 for sac"""
+    eval_every: int | None = None
+    eval_episodes: int | None = None
+    eval_episode_steps: int | None = None
+    """episode length during evaluation (ActiveTrack 200; None keeps the task's own)"""
+    updates_per_step: float = 1.0
+    """the update-to-data ratio"""
+    learning_starts: int | None = None
+    """random actions and no updates until this many transitions"""
+    weights_every: int = 1
+    """the learner broadcasts weights every this many updates (1: the actor always acts with the
+    newest network, Algorithm 1 of the paper)"""
+    checkpoint_every: int = 2_000
+    operator_noise: float = 0.0
+    operator_delay: int = 0
+    run_dir: str | None = None
+    """default runs/{task}-{method}-b{budget}-s{seed}"""
+    learner: dict = field(default_factory=dict)
+    """overrides of LearnerConfig fields (batch_size, lr, omega, ...)"""
+
+    def resolved(self) -> "TrainConfig":
+        """A copy with every default filled in for the task and method."""
+        from common.tasks import task_spec
+
+        spec = task_spec(self.task)
+        cfg = dataclasses.replace(self, task=spec.name, learner=dict(self.learner))
+        for name in ("steps", "eval_every", "eval_episodes", "learning_starts"):
+            if getattr(cfg, name) is None:
+                setattr(cfg, name, getattr(spec, name))
+        if cfg.eval_episode_steps is None:
+            cfg.eval_episode_steps = spec.eval_episode_steps
+        cfg.budget = spec.budget_for(cfg.method, cfg.budget)
+        cfg.demo_steps = spec.demo_steps_for(cfg.method, cfg.demo_steps)
+        if cfg.run_dir is None:
+            cfg.run_dir = str(Path("runs") / cell_name(cfg))
+        if cfg.steps <= 0 or cfg.eval_every <= 0 or cfg.eval_episodes <= 0 or cfg.weights_every < 1:
+            raise ValueError("steps, eval_every, eval_episodes and weights_every must be positive")
+        if "hidden" in cfg.learner:
+            cfg.learner["hidden"] = tuple(int(h) for h in cfg.learner["hidden"])
+        return cfg
+
+    def serial_config(self):
+        from proctor.serial import SerialConfig
+
+        c = self.resolved()
+        return SerialConfig(task=c.task, method=c.method, steps=c.steps, seed=c.seed, budget=c.budget,
+                            demo_steps=c.demo_steps, eval_every=c.eval_every, eval_episodes=c.eval_episodes,
+                            eval_episode_steps=c.eval_episode_steps, utd=c.updates_per_step,
+                            learning_starts=c.learning_starts, weights_every=c.weights_every,
+                            operator_noise=c.operator_noise, operator_delay=c.operator_delay, run_dir=c.run_dir,
+                            learner=dict(c.learner))
+
+
+def cell_name(cfg: TrainConfig) -> str:
+    return f"{cfg.task}-{cfg.method}-b{cfg.budget}-s{cfg.seed}"
+
+
+def read_metrics(path: Path) -> list[dict]:
+    """The rows of a metrics JSONL file (a torn last line from a crash ends the list)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    return rows
+
+
+def write_metrics(path: Path, rows: list[dict]) -> None:
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, path)
+
+
+def _comparable(d: dict) -> dict:
+    return {k: v for k, v in d.items() if k != "run_dir"}
+
+
+def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None) -> dict:
+    """Run (or resume) one training run; returns the summary with the metrics rows.
+
+    stop_at: leave early, checkpointed, at the first checkpoint point at or after this env step
+    (the summary then says `complete: False`); the same call later resumes from there.
+    deadline: the same, at the first checkpoint point after this `time.time()`.
+    """
+    import torch
+
+    from proctor.serial import SerialRun
+
+    cfg = cfg.resolved()
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / CHECKPOINT_NAME
+    state = None
+    if ckpt.exists():
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        differing = sorted(k for k, v in _comparable(dataclasses.asdict(cfg)).items()
+                           if _comparable(state["config"]).get(k) != v)
+        if differing:
+            raise ValueError(f"{ckpt} belongs to a run with different settings: {differing}; "
+                             "use another --run-dir or delete the checkpoint")
+    if state is not None and state.get("complete"):  # a finished run: its result as it was
+        log(f"[train] {cell_name(cfg)}: already complete -> {run_dir}")
+        return {**state["summary"], "rows": state["rows"]}
+    metrics_path = run_dir / "metrics.jsonl"
+    # keep only the rows the checkpoint had produced (what came after it is replayed exactly)
+    t = state["run"]["actor"]["plain"]["env_steps"] if state else 0
+    write_metrics(metrics_path, [r for r in read_metrics(metrics_path) if r["env_steps"] <= t] if state else [])
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    run = SerialRun(cfg.serial_config())
+    if state:
+        run.load_state_dict(state["run"])
+    log(f"[train] {cell_name(cfg)}: {'resumed at step ' + str(run.actor.env_steps) if state else 'started'} -> {run_dir}")
+    next_checkpoint = (run.actor.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    t0, t_start = time.perf_counter(), run.actor.env_steps
+
+    def save() -> None:
+        tmp = ckpt.with_suffix(".tmp")
+        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "run": run.state_dict()}, tmp)
+        os.replace(tmp, ckpt)
+
+    try:
+        while run.actor.env_steps < cfg.steps:
+            run.observe()
+            if run.can_checkpoint():
+                stopping = (stop_at is not None and run.actor.env_steps >= stop_at) or \
+                           (deadline is not None and time.time() > deadline)
+                if run.actor.env_steps >= next_checkpoint or stopping:
+                    save()
+                    next_checkpoint = (run.actor.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                if stopping:
+                    log(f"[train] stopping at step {run.actor.env_steps} (checkpointed); run the same command to resume")
+                    return {"cell": cell_name(cfg), "complete": False, "env_steps": run.actor.env_steps,
+                            "rows": run.rows}
+            row = run.act()
+            if row is not None:
+                row["wall_s"] = time.perf_counter() - t0
+                log(_progress(row, cfg))
+        run.finish()
+        elapsed = time.perf_counter() - t0
+        summary = summarise(run.rows, cfg)
+        summary.update(run.summary_fields())
+        summary.update(complete=True, run_dir=str(run_dir),
+                       env_steps_per_s=(run.actor.env_steps - t_start) / elapsed if elapsed > 0 else math.nan)
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        tmp = ckpt.with_suffix(".tmp")
+        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "complete": True,
+                    "summary": summary, "rows": run.rows}, tmp)
+        os.replace(tmp, ckpt)
+        from common.plots import plot_learning_curve
+
+        plot_learning_curve(run.rows, run_dir / "learning_curve.png", title=cell_name(cfg))
+        return {**summary, "rows": run.rows}
+    finally:
+        run.close()
+
+
+def summarise(rows: list[dict], cfg: TrainConfig) -> dict:
+    """Headline numbers of a run: final and best evaluation, camera losses after half the run."""
+    if not rows:
+        return {"cell": cell_name(cfg), "evaluations": 0}
+    half = cfg.steps // 2
+    return {
+        "cell": cell_name(cfg),
+        "task": cfg.task, "method": cfg.method, "budget": cfg.budget, "seed": cfg.seed, "steps": cfg.steps,
+        "evaluations": len(rows),
+        "final_return": rows[-1]["return_mean"],
+        "best_return": max(r["return_mean"] for r in rows),
+        "best_success_rate": max(r["success_rate"] for r in rows),
+        "camera_losses_after_half": sum(r["camera_losses"] for r in rows if r["env_steps"] > half),
+        "interventions": rows[-1]["interventions"],
+        "demo_steps": rows[-1].get("demo_steps", 0),
+        "train_camera_losses": rows[-1].get("train_camera_losses", 0),
+    }
+
+
+def _progress(row: dict, cfg: TrainConfig) -> str:
+    extra = f"lost {row['camera_losses']}" if cfg.task == "active_track" else f"success {row['success_rate']:.2f}"
+    return (f"[train] step {row['env_steps']:>6}/{cfg.steps} return {row['return_mean']:8.2f} ± {row['return_std']:6.2f} "
+            f"{extra} human {row['interventions']}+{row.get('demo_steps', 0)} ({row['wall_s']:.0f} s)")

@@ -1,0 +1,70 @@
+"""`proctor train` (the serial topology): a short run writes its run directory, follows the paper's
+protocol, and an interrupted run resumes exactly (equal digests of replay and weights)."""
+import json
+
+import pytest
+
+from proctor.train import TrainConfig, run_training
+
+
+def small(tmp_path, name, **kw):
+    base = dict(task="active_track", method="gail_sac", steps=600, seed=3, budget=120, eval_every=150,
+                eval_episodes=1, learning_starts=100, checkpoint_every=200, run_dir=str(tmp_path / name),
+                learner={"batch_size": 32, "hidden": (32, 32)})
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def quiet(*_):
+    pass
+
+
+def strip(rows):
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "sent", "eval_s")} for r in rows]
+
+
+def test_run_writes_run_directory_and_summary(tmp_path):
+    out = run_training(small(tmp_path, "a"), log=quiet)
+    d = tmp_path / "a"
+    for name in ("config.json", "metrics.jsonl", "checkpoint.pt", "summary.json", "learning_curve.png",
+                 "interventions.jsonl"):
+        assert (d / name).exists(), name
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [150, 300, 450, 600]
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["env_steps"] == 600 and summary["complete"]
+    assert 0 < summary["human_steps"] <= 120 and summary["budget"] == 120
+    assert summary["last_human_env_step"] <= 300  # nothing after the first half
+    assert len(summary["replay_sha256"]) == 64 and len(summary["weights_sha256"]) == 64
+    assert out["final_return"] == rows[-1]["return_mean"]
+    cfg = json.loads((d / "config.json").read_text())
+    assert cfg["eval_episode_steps"] == 200 and cfg["budget"] == 120
+
+
+def test_interrupted_run_resumes_exactly(tmp_path):
+    whole = run_training(small(tmp_path, "whole"), log=quiet)
+    part = run_training(small(tmp_path, "part"), log=quiet, stop_at=250)
+    assert not part["complete"] and 250 <= part["env_steps"] < 600
+    resumed = run_training(small(tmp_path, "part"), log=quiet)
+    assert strip(resumed["rows"]) == strip(whole["rows"])
+    for key in ("replay_sha256", "weights_sha256", "human_steps", "last_human_env_step"):
+        assert resumed[key] == whole[key], key
+
+
+def test_same_seed_same_digests_other_seed_other_digests(tmp_path):
+    a = run_training(small(tmp_path, "a", steps=300, eval_every=300), log=quiet)
+    b = run_training(small(tmp_path, "b", steps=300, eval_every=300), log=quiet)
+    c = run_training(small(tmp_path, "c", steps=300, eval_every=300, seed=4), log=quiet)
+    assert a["replay_sha256"] == b["replay_sha256"] and a["weights_sha256"] == b["weights_sha256"]
+    assert c["replay_sha256"] != a["replay_sha256"]
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    run_training(small(tmp_path, "c"), log=quiet, stop_at=150)
+    with pytest.raises(ValueError, match="different settings"):
+        run_training(small(tmp_path, "c", seed=4), log=quiet)
+
+
+def test_sac_runs_without_human(tmp_path):
+    out = run_training(small(tmp_path, "s", method="sac", steps=300, budget=500), log=quiet)
+    assert out["interventions"] == 0 and out["budget"] == 0 and out["human_steps"] == 0
