@@ -220,3 +220,156 @@ def test_cli_process_exits_cleanly_on_sigterm(router, session):
             proc.communicate()
     assert proc.returncode == 0, out
     assert "[actor] config" in out and "[actor] done" in out
+
+
+# --------------------------------------------------------------------------- real time, frames
+
+
+def step_rate(states, counter, n):
+    """Steps/s over at least the last `n` steps of `counter` in the state messages (the actor's clock)."""
+    items = list(states.items)
+    last = items[-1]
+    first = [s for s in items if counter(s) <= counter(last) - n][-1]
+    return (counter(last) - counter(first)) / (last["sent"] - first["sent"])
+
+
+def human_steps(s):
+    return s["info"]["human_steps"]
+
+
+def env_steps(s):
+    return s["env_steps"]
+
+
+@pytest.fixture
+def supervisor(router):
+    """The real supervisor service (no oracle) on the test router."""
+    from common.transport import TransportConfig
+    from services.supervisor.core import SupervisorConfig
+    from services.supervisor.main import SupervisorService
+
+    svc, stop, result = SupervisorService(SupervisorConfig(), TransportConfig(router=router), oracle=False), \
+        threading.Event(), {}
+    thread = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
+    thread.start()
+    assert svc.ready.wait(20), "supervisor did not come up"
+    yield svc
+    stop.set()
+    thread.join(20)
+    assert not thread.is_alive(), "supervisor did not stop"
+
+
+def test_a_person_at_a_scripted_station_drives_at_20_hz(router, session, supervisor, actor_factory):
+    from common.transport import TransportConfig
+    from services.teleop.main import EXIT_OK, Station
+
+    states = Collector(session, K.state("a1"), "state")
+    with actor_factory():  # control_period 0.05 s, deadline 0.1 s: the defaults
+        states.wait_for(lambda s: s["env_steps"] > 0, what="actor running")
+        station = Station("person-1", "a1", "scripted", TransportConfig(router=router), steps=60, reengage=0)
+        assert station.run() == EXIT_OK
+        s = states.wait_for(lambda s: s["mode"] == "agent" and s["epoch"] == 2, what="agent after release")
+        assert human_steps(s) == 60 and s["info"]["rejects"] == {} and "holds" not in s["info"]["stats"]
+    human = [m for m in states.items if m["mode"] == "human" and m["station"] == "person-1"]
+    assert max(m["info"]["step_period"] for m in human) == 0.05
+    rate = step_rate(type("S", (), {"items": human})(), human_steps, 50)
+    print(f"human steps/s under a scripted station: {rate:.2f}")
+    assert 19.0 <= rate <= 21.0, rate
+
+
+def test_agent_mode_is_fast_unwatched_and_real_time_while_a_station_watches(router, session, actor_factory):
+    states = Collector(session, K.state("a1"), "state")
+    with actor_factory():
+        states.wait_for(lambda s: s["env_steps"] > 300, timeout=20, what="300 agent steps")
+        fast = step_rate(states, env_steps, 200)
+        token = session.liveliness().declare_token(K.watch("a1", "viewer-1"))
+        s = states.wait_for(lambda s: s["info"]["watchers"] == 1, what="the actor sees the watcher")
+        n = s["env_steps"]
+        states.wait_for(lambda s: s["env_steps"] >= n + 45, timeout=10, what="45 watched steps")
+        watched = step_rate(states, env_steps, 40)
+        token.undeclare()
+        s = states.wait_for(lambda s: s["info"]["watchers"] == 0, what="the watcher gone")
+        n = s["env_steps"]
+        states.wait_for(lambda s: s["env_steps"] > n + 300, timeout=20, what="fast again")
+        fast_again = step_rate(states, env_steps, 200)
+    print(f"agent steps/s: unwatched {fast:.0f}, watched {watched:.2f}, unwatched again {fast_again:.0f}")
+    assert fast > 100 and fast_again > 100
+    assert 19.0 <= watched <= 21.0, watched
+
+
+def test_paced_human_holds_within_the_deadline_after_the_last_command(router, session, actor_factory):
+    states = Collector(session, K.state("a1"), "state")
+    control_pub, cmd_pub = session.declare_publisher(K.control("a1")), session.declare_publisher(K.cmd("a1"))
+    with actor_factory(deadline=0.1):
+        states.wait_for(lambda s: s["env_steps"] > 0, what="first steps")
+        control_pub.put(encode("control", {"actor": "a1", "mode": "human", "station": "s1", "epoch": 1,
+                                           "sent": time.time()}))
+        s = states.wait_for(lambda s: s["mode"] == "human", what="human mode")
+        for seq in range(45):  # a station: one command per state, sent at once
+            last_sent = time.time()
+            cmd_pub.put(encode("cmd", {"actor": "a1", "station": "s1", "epoch": 1, "seq": seq, "sent": last_sent,
+                                       "action": np.array([0.1, 0.0, 0.0], np.float32)}))
+            s = states.wait_for(lambda s: human_steps(s) > seq or s["mode"] != "human", what=f"step {seq}")
+            assert s["mode"] == "human", _brief(s)
+        hold = states.wait_for(lambda s: s["mode"] == "hold", timeout=5, what="hold")
+    latency = hold["sent"] - last_sent
+    print(f"paced: hold {1e3 * latency:.1f} ms after the last command (deadline 100 ms)")
+    assert human_steps(hold) == 45 and hold["info"]["stats"]["holds"] == 1
+    assert 0.1 <= latency <= 0.14, latency
+
+
+def frames_count(s):
+    return s["info"]["stats"].get("frames", 0)
+
+
+def test_frames_only_while_someone_subscribes(router, session, actor_factory):
+    states = Collector(session, K.state("a1"), "state")
+    with actor_factory(frame_rate_hz=10.0):
+        s = states.wait_for(lambda s: s["env_steps"] > 300, timeout=20, what="steps without a viewer")
+        assert frames_count(s) == 0  # nobody looked: nothing rendered
+        frames = Collector(session, K.frame("a1"), "frame")
+        f = frames.wait_for(lambda f: f["seq"] >= 11, timeout=20, what="twelve frames")
+        assert f["image"].shape == (128, 128, 3) and f["image"].any()
+        # (the first render builds the scene: slow) stamped after rendering, so they jitter a little
+        rate = 9 / (frames.items[11]["sent"] - frames.items[2]["sent"])
+        assert rate <= 11.0, rate  # bounded at 10/s although the actor steps at hundreds per second
+        frames.sub.undeclare()
+        # frames stop: the count stays put for a second of stepping
+        seen = {}
+
+        def stopped(s):
+            first = seen.setdefault(frames_count(s), s)
+            return s["sent"] - first["sent"] >= 1.0 and s["env_steps"] > first["env_steps"] + 100
+
+        s = states.wait_for(stopped, timeout=10, what="frames to stop")
+    assert frames_count(s) >= 12
+    print(f"frames: {rate:.1f}/s to a viewer, {frames_count(s)} rendered in all")
+
+
+def test_frames_forced_off_never_render(router, session, actor_factory):
+    states = Collector(session, K.state("a1"), "state")
+    frames = Collector(session, K.frame("a1"), "frame")
+    with actor_factory(publish_frames=False):
+        s = states.wait_for(lambda s: s["env_steps"] > 300, timeout=20, what="steps with a viewer")
+    assert frames_count(s) == 0 and frames.items == []
+
+
+def test_cli_flags_and_environment_for_pacing_and_frames(monkeypatch):
+    import argparse
+
+    from services.actor.main import add_arguments, config_from_args
+
+    def cfg(argv):
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        return config_from_args(parser.parse_args(argv))[0]
+
+    c = cfg([])
+    assert (c.control_period, c.publish_frames, c.frame_rate_hz) == (0.05, True, 10.0)
+    c = cfg(["--control-period", "0", "--frames", "off", "--frame-rate", "4"])
+    assert (c.control_period, c.publish_frames, c.frame_rate_hz) == (0.0, False, 4.0)
+    assert cfg(["--frames"]).publish_frames
+    monkeypatch.setenv("PROCTOR_CONTROL_PERIOD", "0.04")
+    monkeypatch.setenv("PROCTOR_FRAMES", "off")
+    c = cfg([])
+    assert (c.control_period, c.publish_frames) == (0.04, False)
