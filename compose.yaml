@@ -3,7 +3,10 @@
 # router (it starts the services below except zenoh-router, replicates actor-* with --actors N, and
 # sets the ${PROCTOR_*} variables from its flags). Variables and their defaults:
 #   PROCTOR_TASK (active_track), PROCTOR_METHOD (gail_sac), PROCTOR_STEPS (10000), PROCTOR_SEED (0),
-#   PROCTOR_BUDGET (500), PROCTOR_RUN_DIR (/runs), PROCTOR_PREFIX (proctor).
+#   PROCTOR_BUDGET (500), PROCTOR_RUN_DIR (/runs), PROCTOR_PREFIX (proctor),
+#   PROCTOR_CONTROL_PERIOD (0.05: seconds per actor step while a person's station drives or watches
+#   it; 0: never paced), PROCTOR_FRAMES (on: actors render camera frames while a station's --view or
+#   another viewer subscribes; off: never).
 # Security: the router authenticates every service (user/password) and applies an access-control
 # list (only stations command actors, only the supervisor controls them, only the learner publishes
 # weights). Make the credentials first, once: `proctor secure init --dir deploy/secrets` (nothing
@@ -38,14 +41,14 @@ services:
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
-              "--flow-control"]
+              "--flow-control", "--control-period", "${PROCTOR_CONTROL_PERIOD:-0.05}", "--frames", "${PROCTOR_FRAMES:-on}"]
 
   actor-1:
     <<: *proctor-service
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
-              "--flow-control"]
+              "--flow-control", "--control-period", "${PROCTOR_CONTROL_PERIOD:-0.05}", "--frames", "${PROCTOR_FRAMES:-on}"]
 
   supervisor:
     <<: *proctor-service

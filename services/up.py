@@ -51,6 +51,10 @@ class UpConfig:
     """the router listens with TLS (a per-run CA; services trust it via PROCTOR_ZENOH_TLS_CA)"""
     insecure: bool = False
     """no authentication or access control on the router (local experiments only)"""
+    control_period: float = 0.05
+    """seconds per actor step while a person's station drives or watches it (0: never paced)"""
+    frames: bool = True
+    """actors render camera frames while someone subscribes (a station's --view); False: never"""
     grace_s: float = 10.0
     evaluator_wait_s: float = 60.0
 
@@ -140,6 +144,18 @@ class Service:
         self._log.close()
 
 
+def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
+    """The ${PROCTOR_*} variables of compose.yaml, from our flags."""
+    variables = {
+        "PROCTOR_TASK": cfg.task, "PROCTOR_METHOD": cfg.method, "PROCTOR_STEPS": str(cfg.steps),
+        "PROCTOR_SEED": str(cfg.seed), "PROCTOR_RUN_DIR": str(run_dir), "PROCTOR_PREFIX": cfg.prefix,
+        "PROCTOR_CONTROL_PERIOD": str(cfg.control_period), "PROCTOR_FRAMES": "on" if cfg.frames else "off",
+    }
+    if cfg.budget is not None:
+        variables["PROCTOR_BUDGET"] = str(cfg.budget)
+    return variables
+
+
 def run_up(cfg: UpConfig, echo=print) -> int:
     from common.transport import free_tcp_endpoint
 
@@ -150,12 +166,7 @@ def run_up(cfg: UpConfig, echo=print) -> int:
         endpoint = "tls/localhost:" + endpoint.rsplit(":", 1)[1]  # certificate names are verified
     run_dir = Path(cfg.run_dir or f"runs/up-{cfg.task}-{cfg.method}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    variables = {
-        "PROCTOR_TASK": cfg.task, "PROCTOR_METHOD": cfg.method, "PROCTOR_STEPS": str(cfg.steps),
-        "PROCTOR_SEED": str(cfg.seed), "PROCTOR_RUN_DIR": str(run_dir), "PROCTOR_PREFIX": cfg.prefix,
-    }
-    if cfg.budget is not None:
-        variables["PROCTOR_BUDGET"] = str(cfg.budget)
+    variables = compose_variables(cfg, run_dir)
     services = load_services(cfg, {**os.environ, **variables})
     base_env = {**os.environ, **variables, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
     resolved = {"config": asdict(cfg), "router": endpoint, "run_dir": str(run_dir),
@@ -264,14 +275,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls", action="store_true", help="TLS between services and the router (per-run CA)")
     parser.add_argument("--insecure", action="store_true",
                         help="no authentication or access control on the router (local experiments only)")
+    parser.add_argument("--control-period", type=float, default=float(os.environ.get("PROCTOR_CONTROL_PERIOD") or 0.05),
+                        help="seconds per actor step while a person's station drives or watches it; 0: never paced "
+                             "(env PROCTOR_CONTROL_PERIOD; 0.05)")
+    parser.add_argument("--frames", choices=("on", "off"), default=os.environ.get("PROCTOR_FRAMES") or "on",
+                        help="on: actors render camera frames while a station's --view subscribes; off: never "
+                             "(env PROCTOR_FRAMES; on)")
     parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
     parser.add_argument("--without", action="append", default=[], help="leave this service out (repeatable)")
 
 
-def run(args) -> int:
+def config_from_args(args) -> UpConfig:
+    """The UpConfig of parsed `proctor up` flags; SystemExit with the reason if they are bad."""
     cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
                    seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
-                   services=args.only, without=args.without, insecure=args.insecure, tls=args.tls)
+                   services=args.only, without=args.without, insecure=args.insecure, tls=args.tls,
+                   control_period=args.control_period, frames=args.frames == "on")
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
-    return run_up(cfg)
+    if not cfg.control_period >= 0:
+        raise SystemExit(f"--control-period must be >= 0 seconds (0: never paced), got {cfg.control_period}")
+    return cfg
+
+
+def run(args) -> int:
+    return run_up(config_from_args(args))

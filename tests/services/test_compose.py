@@ -43,3 +43,29 @@ def test_compose_services_authenticate_as_their_role():
                        ("evaluator", "evaluator"), ("station", "station")):
         assert services[name]["environment"]["PROCTOR_ZENOH_USER"] == user
         assert services[name]["environment"]["PROCTOR_ZENOH_PASSWORD_FILE"] == "/run/secrets/zenoh_password"
+
+
+def test_actors_get_the_control_period_and_frames_from_the_variables():
+    def actor_flags(env):
+        command = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=2), env)["actor-1"]["command"]
+        return command[command.index("--control-period") + 1], command[command.index("--frames") + 1]
+
+    assert actor_flags({}) == ("0.05", "on")  # the camera is on for whoever looks; real time for a person
+    assert actor_flags({"PROCTOR_CONTROL_PERIOD": "0", "PROCTOR_FRAMES": "off"}) == ("0", "off")
+
+
+def test_up_flags_reach_the_actor_commands(tmp_path):
+    import argparse
+
+    from services import up
+
+    parser = argparse.ArgumentParser()
+    up.add_arguments(parser)
+    cfg = up.config_from_args(parser.parse_args(["--compose", str(ROOT / "compose.yaml")]))
+    assert (cfg.control_period, cfg.frames) == (0.05, True)
+    cfg = up.config_from_args(parser.parse_args(["--compose", str(ROOT / "compose.yaml"), "--control-period", "0.1",
+                                                 "--frames", "off"]))
+    command = load_services(cfg, up.compose_variables(cfg, tmp_path))["actor-0"]["command"]
+    assert command[command.index("--control-period") + 1] == "0.1" and command[command.index("--frames") + 1] == "off"
+    with pytest.raises(SystemExit, match="control-period"):
+        up.config_from_args(parser.parse_args(["--control-period", "-1"]))
