@@ -32,7 +32,8 @@ Control (docs/architecture.md, "Control of an actor")
   any station but the supervisor's oracle) or watches (a liveliness token `P/actor/{id}/watch/{station}`,
   fed in by `on_watch`), env steps are `control_period` apart (the task's 0.05 s), on a grid: a
   step up to half a period late keeps the next slot where it was, a later one restarts the grid one
-  period on (so two steps are never closer than half a period). Otherwise the actor steps as fast as it is asked (or at `step_rate_hz`).
+  period on (so two steps are never closer than half a period). Otherwise the actor steps as fast
+  as it is asked (or at `step_rate_hz`).
 - **Frames.** Rendered only while someone subscribes (`set_frame_audience`, from the frame
   publisher's matching status), at most `frame_rate_hz` and at most one per `frame_every` env steps;
   a new viewer gets the current image at once.

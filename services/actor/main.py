@@ -90,7 +90,8 @@ def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
     cfg = ActorConfig(
         actor_id=args.actor_id, task=args.task, seed=args.seed, batch_size=args.batch_size,
         max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames == "on",
-        frame_every=args.frame_every, frame_rate_hz=args.frame_rate, control_period=args.control_period, max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
+        frame_every=args.frame_every, frame_rate_hz=args.frame_rate, control_period=args.control_period,
+        max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
         random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
         episode_steps=args.episode_steps, flow_control=args.flow_control,
     )

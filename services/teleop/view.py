@@ -4,7 +4,8 @@
     proctor attach --actor a1 --device joystick --view png --view-png station.png
 
 The camera image comes from the actor's `frame` stream (`P/actor/{id}/frame`, HxWx3 uint8; the
-actor publishes it only with `proctor actor --frames`, every `--frame-every` steps), the state line
+actor renders it only while someone subscribes, at most `--frame-rate` a second, unless started
+with `proctor actor --frames off`), the state line
 from its `state` messages plus the device's status (engaged, fault, ...):
 
 - `TerminalView`: the image drawn with ANSI 24-bit colour half blocks (one character cell = two
@@ -173,7 +174,7 @@ class TerminalView:
         """The text of one draw (without screen management)."""
         lines = [] if image is None else halfblock_lines(image, self.cols, self.rows)
         if image is None:
-            lines = ["(no camera frame yet: the actor publishes frames with `proctor actor --frames`)"]
+            lines = ["(no camera frame yet: the actor sends frames to a view unless run with `--frames off`)"]
         if self.manage_screen:  # at most CAPTION_ROWS lines: longer ones would wrap into the log region
             caption = "\n".join(ln[: self.width] for ln in _wrap(caption, self.width).split("\n")[:CAPTION_ROWS])
         return "\n".join(lines + [caption])
@@ -222,7 +223,8 @@ class PngView:
         ax.set_axis_off()
         if image is None:
             ax.imshow(np.full((8, 8, 3), 64, np.uint8))
-            ax.text(4, 4, "no camera frame yet\n(proctor actor --frames)", color="white", ha="center", va="center")
+            ax.text(4, 4, "no camera frame yet\n(unless the actor runs with --frames off)", color="white",
+                    ha="center", va="center")
         else:
             ax.imshow(np.asarray(image)[:, :, :3].astype(np.uint8), interpolation="nearest")
         fig.text(0.02, 0.13, _wrap(caption, 70), fontsize=7, va="top", family="monospace")
