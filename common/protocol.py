@@ -19,7 +19,7 @@ import numpy as np
 SCHEMA_VERSION = 1
 DEFAULT_PREFIX = "proctor"
 MODES = ("agent", "human", "hold")
-LEASE_KINDS = ("human", "oracle")
+LEASE_KINDS = ("human", "oracle", "demo")
 #: dtypes accepted in arrays on the wire
 DTYPES = {"float32", "float64", "int64", "int32", "uint8", "bool"}
 #: a single message larger than this is rejected before decoding (weights are ~1 MB)

@@ -73,7 +73,8 @@ class SerialRun:
         self.bus = bus = InProcessBus(trust=("weights",))
         self.now = 0.0
         self.actor = ActorCore(ActorConfig(actor_id=ACTOR_ID, task=spec.name, seed=cfg.seed, batch_size=1))
-        self.supervisor = Supervisor(SupervisorConfig(budget=cfg.budget, total_steps=cfg.steps, actors=(ACTOR_ID,)))
+        self.supervisor = Supervisor(SupervisorConfig(budget=cfg.budget, total_steps=cfg.steps, actors=(ACTOR_ID,),
+                                                      demo_steps=cfg.demo_steps))
         self.oracle = None
         if cfg.budget > 0 or cfg.demo_steps > 0:
             from services.supervisor.oracle import SafetyOracle
@@ -173,8 +174,14 @@ class SerialRun:
                 and self.actor.pending_action is None and self.bus.pending == 0)
 
     def finish(self) -> None:
-        """The end of the run: the intervention log and the learning curve into the run directory."""
+        """The end of the run: the last state goes to the supervisor (so it counts the last step),
+        and the intervention log into the run directory."""
         import json
+
+        self.now = self.actor.env_steps * self.cfg.period
+        self.supervisor.on_state(self.actor.state_message(self.now), self.now)
+        for ev in self.supervisor.pop_events():
+            self.events.append(ev)
 
         with (self.dir / "interventions.jsonl").open("w") as f:
             f.writelines(json.dumps(ev) + "\n" for ev in self.events)
@@ -183,7 +190,7 @@ class SerialRun:
         m = self.learner.learner.metrics()
         budget = self.supervisor.budget()
         return {
-            "interventions": budget["used"], "demo_steps": 0, "actor_env_steps": self.actor.env_steps,
+            "interventions": budget["used"], "demo_steps": budget["demo_steps"], "actor_env_steps": self.actor.env_steps,
             "train_episodes": self.train_episodes, "train_camera_losses": self.train_camera_losses,
             "train_successes": self.train_successes,
             "human_buffer": m["replay/human"], "agent_buffer": m["replay/agent"],
@@ -197,10 +204,11 @@ class SerialRun:
         from common.learner import weights_sha256
 
         learner = self.learner.learner
+        demo = self.supervisor.demo_used
         return {
             "env_steps": self.actor.env_steps,
-            "human_steps": self.actor.human_steps,
-            "demo_steps": 0,
+            "human_steps": self.actor.human_steps - demo,
+            "demo_steps": demo,
             "last_human_env_step": self.last_human_env_step,
             "budget": self.supervisor.schedule.budget,
             "final_return": self.rows[-1]["return_mean"] if self.rows else None,

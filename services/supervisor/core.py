@@ -50,6 +50,8 @@ ORACLE = "oracle"
 NO_STATION = "-"
 #: Station ids a network request may not claim.
 RESERVED_STATIONS = (ORACLE, NO_STATION)
+#: Lease kinds of the oracle: a budgeted intervention, or the initial demonstration (not budgeted).
+ORACLE_KINDS = ("oracle", "demo")
 #: Files of the durable state in the run directory (docs/architecture.md, "Supervisor").
 STATE_FILE = "supervisor-state.jsonl"
 LOG_FILE = "interventions.jsonl"
@@ -74,6 +76,9 @@ class SupervisorConfig:
     """env steps of the whole run (all actors), the horizon of the intervention schedule"""
     window: float = 0.5
     """fraction of total_steps within which the budget is spent (the schedule's window)"""
+    demo_steps: int = 0
+    """initial full demonstration by the oracle (leases of kind demo, whole episodes from their
+    first step, until this many steps are spent); not counted in the budget (GauzeRetrieve: ~200)"""
     stations: tuple[str, ...] | None = None
     """allow-list of station ids (optional); when set, unknown stations are refused"""
     run_dir: str | None = None
@@ -417,8 +422,8 @@ class Supervisor:
 
         if kind not in LEASE_KINDS:
             return refuse(f"kind must be one of {LEASE_KINDS}", "bad_kind")
-        if (station == ORACLE) != (kind == "oracle"):
-            return refuse(f"kind oracle is reserved for station {ORACLE}", "reserved_station")
+        if (station == ORACLE) != (kind in ORACLE_KINDS):
+            return refuse(f"kinds {ORACLE_KINDS} are reserved for station {ORACLE}", "reserved_station")
         if station == NO_STATION:
             return refuse(f"station id {NO_STATION!r} is reserved", "reserved_station")
         if self.config.stations is not None and kind == "human" and station not in self.config.stations:
@@ -431,13 +436,15 @@ class Supervisor:
         if lease is not None and lease.station == station:
             lease.expires = now + ttl
             return self._reply(True, actor, station, rec.epoch, ttl, "renewed"), controls
+        if kind == "demo" and not self.demo_open():
+            return refuse("the initial demonstration is done", "demo_done")
         if kind == "oracle" and not self.oracle_allowed():
             closed = not self.schedule.in_window(self.total_env_steps)
             return refuse("intervention window closed" if closed else "intervention budget spent", "budget")
         if lease is not None:
             if lease.kind == "human":
                 return refuse(f"held by {lease.station}", "held")
-            if kind == "oracle":  # pragma: no cover - one oracle station; kept for clarity
+            if kind in ORACLE_KINDS:  # pragma: no cover - one oracle station; kept for clarity
                 return refuse(f"held by {lease.station}", "held")
             # a human preempts the oracle
             controls += self._end(rec, "preempted", now, f"preempted by {station}")
@@ -577,6 +584,10 @@ class Supervisor:
             self._count(rec.ended.kind if rec.ended is not None else "human", human_delta)
 
     def _count(self, kind: str, steps: int) -> None:
+        if kind == "demo":  # the demonstration is not budgeted
+            self.used_by_kind["demo"] = self.used_by_kind.get("demo", 0) + steps
+            self._counted = True
+            return
         self.used += steps
         self.used_by_kind[kind] = self.used_by_kind.get(kind, 0) + steps
         self._counted = True
@@ -607,6 +618,14 @@ class Supervisor:
             return "intervention budget spent"
         return None
 
+    def demo_open(self) -> bool:
+        """The initial demonstration still wants steps (`demo_steps` not yet spent)."""
+        return self.used_by_kind.get("demo", 0) < self.config.demo_steps
+
+    @property
+    def demo_used(self) -> int:
+        return self.used_by_kind.get("demo", 0)
+
     def budget_spent(self) -> bool:
         """The whole budget is spent: the oracle's lease ends, whatever the allowance curve says."""
         return self.used >= self.schedule.budget
@@ -626,7 +645,8 @@ class Supervisor:
     def budget(self) -> dict:
         return {"used": self.used, "budget": self.schedule.budget, "allowance": self.allowance(),
                 "total_env_steps": self.total_env_steps, "human_steps": self.used_by_kind["human"],
-                "oracle_steps": self.used_by_kind["oracle"], "oracle_allowed": self.oracle_allowed()}
+                "oracle_steps": self.used_by_kind["oracle"], "oracle_allowed": self.oracle_allowed(),
+                "demo_steps": self.demo_used, "demo_budget": self.config.demo_steps}
 
     def leases_message(self, now: float) -> dict:
         """The `leases` message: every known actor's control and lease, and the budget."""

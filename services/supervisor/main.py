@@ -57,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="the learner's method: plain sac gets no interventions (budget 0 whatever --budget says)")
     parser.add_argument("--budget", type=int, help="oracle intervention steps (default 500 / 1,000 by task; 0 for sac)")
     parser.add_argument("--total-steps", type=int, help="env steps of the run, all actors (default 10,000 / 40,000)")
+    parser.add_argument("--demo-steps", type=int,
+                        help="initial full demonstration by the oracle (default: the task's, 0 / 200; 0 for sac)")
     parser.add_argument("--window", type=float, default=0.5, help="fraction of the run in which the budget is spent")
     parser.add_argument("--oracle", action=argparse.BooleanOptionalAction, default=True,
                         help="run the safety oracle (station 'oracle')")
@@ -74,7 +76,8 @@ def config_from_args(args) -> tuple[SupervisorConfig, TransportConfig]:
         ttl=args.ttl, actors=_csv(args.actors),
         budget=task_spec(args.task).budget_for(args.method, budget if args.budget is None else args.budget),
         total_steps=total if args.total_steps is None else args.total_steps,
-        window=args.window, stations=_csv(args.stations), run_dir=args.run_dir)
+        window=args.window, stations=_csv(args.stations), run_dir=args.run_dir,
+        demo_steps=task_spec(args.task).demo_steps_for(args.method, args.demo_steps))
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     return cfg, tc
 

@@ -106,6 +106,8 @@ class _Track:
     last_state_time: float = 0.0
     last_heartbeat: float = 0.0
     granted_at: float = 0.0
+    demo: bool = False
+    """the lease is the initial demonstration (whole episode, not budgeted)"""
 
 
 @dataclass
@@ -157,7 +159,7 @@ class SafetyOracle:
         n = 0
         for actor, tr in self.tracks.items():
             lease = sup.lease(actor)
-            if tr.active and lease is not None and lease.station == ORACLE and lease.epoch == tr.epoch:
+            if tr.active and not tr.demo and lease is not None and lease.station == ORACLE and lease.epoch == tr.epoch:
                 n += max(0, tr.cmd_seq - lease.steps)
         return n
 
@@ -216,10 +218,13 @@ class SafetyOracle:
             tr.segment_steps += 1
         obs = np.asarray(state["obs"])
         if (mine and state["mode"] == "hold") or state["episode"] != tr.episode \
-                or self.trigger.resolved(obs, tr.segment_steps):
+                or (not tr.demo and self.trigger.resolved(obs, tr.segment_steps)):
             self._release(actor, sup, now, tr, out)
+            if state["episode"] != tr.episode and sup.lease(actor) is None:
+                # a new episode: its first state may start the next demonstration episode (or need help)
+                self._maybe_take_over({**state, "mode": "agent"}, sup, now, tr, out)
             return out
-        stop = self.stop_reason(sup)
+        stop = None if tr.demo else self.stop_reason(sup)
         if stop is not None:
             out.controls += sup.end_oracle(actor, now, stop)
             tr.active, tr.last_action = False, None
@@ -229,20 +234,23 @@ class SafetyOracle:
 
     def _maybe_take_over(self, state, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
         actor = state["actor"]
-        if sup.lease(actor) is not None or state["mode"] != "agent" or not self.allowed(sup) \
-                or self.stop_reason(sup) is not None:
+        if sup.lease(actor) is not None or state["mode"] != "agent":
             return
         obs = np.asarray(state["obs"])
-        if not self.trigger.needs_help(obs, state["step"]):
+        if state["step"] == 0 and sup.demo_open():
+            kind = "demo"  # the initial demonstration: whole episodes from their first step
+        elif self.allowed(sup) and self.stop_reason(sup) is None and self.trigger.needs_help(obs, state["step"]):
+            kind = "oracle"
+        else:
             return
         reply, controls = sup.takeover(
-            {"actor": actor, "station": ORACLE, "kind": "oracle", "sent": self.wall()}, now)
+            {"actor": actor, "station": ORACLE, "kind": kind, "sent": self.wall()}, now)
         out.controls += controls
         if not reply["granted"]:
             self.refusals += 1
             return
         self.takeovers += 1
-        tr.active, tr.acked, tr.epoch = True, False, reply["epoch"]
+        tr.active, tr.acked, tr.epoch, tr.demo = True, False, reply["epoch"], kind == "demo"
         tr.segment_steps, tr.episode, tr.cmd_seq = 0, state["episode"], 0
         tr.last_heartbeat = tr.granted_at = now
         tr.operator.reset()

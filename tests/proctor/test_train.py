@@ -68,3 +68,16 @@ def test_resume_refuses_a_different_config(tmp_path):
 def test_sac_runs_without_human(tmp_path):
     out = run_training(small(tmp_path, "s", method="sac", steps=300, budget=500), log=quiet)
     assert out["interventions"] == 0 and out["budget"] == 0 and out["human_steps"] == 0
+
+
+def test_gauze_retrieve_starts_with_the_demonstration(tmp_path):
+    out = run_training(small(tmp_path, "g", task="gauze_retrieve", steps=400, budget=60, demo_steps=50,
+                             eval_every=400, eval_episodes=1), log=quiet)
+    assert out["demo_steps"] >= 50  # whole episodes, at least this many steps
+    assert 0 < out["human_steps"] <= 60
+    assert out["last_human_env_step"] <= 200 + out["demo_steps"]
+    import torch
+
+    from common.learner import Learner  # noqa: F401  (the replay holds demo + budgeted human steps)
+    rows = out["rows"]
+    assert rows[-1]["human_buffer"] == out["demo_steps"] + out["human_steps"]

@@ -145,7 +145,7 @@ def test_budget_counts_human_steps_from_states_and_stops_the_oracle_not_a_human(
     rh, _ = sup.takeover(req("a1", "surgeon"), now=0.1)
     for i in range(2, 7):
         sup.on_state(state("a1", i, env_steps=100 + i, mode="human", epoch=rh["epoch"], station="surgeon"), 0.1)
-    assert sup.used == 11 and sup.used_by_kind == {"human": 5, "oracle": 6}
+    assert sup.used == 11 and sup.used_by_kind == {"human": 5, "oracle": 6, "demo": 0}
     assert not sup.oracle_allowed()
     controls = sup.expire(0.2)
     assert [(c["actor"], c["mode"]) for c in controls] == [("a0", "agent")]
@@ -269,7 +269,7 @@ def test_restart_restores_budget_epochs_and_log_and_ends_the_leases_held(tmp_pat
     granted = {"a0": sup.epoch("a0"), "a1": sup.epoch("a1")}
     # no close(): the process dies here (the files are all that is left)
     again = Supervisor(cfg(tmp_path, actors=("a0", "a1")))
-    assert again.used == 34 and again.used_by_kind == {"oracle": 30, "human": 4}
+    assert again.used == 34 and again.used_by_kind == {"oracle": 30, "human": 4, "demo": 0}
     assert again.total_env_steps == 2 * 2_000 + 34
     assert all(again.epoch(a) > granted[a] for a in granted)  # above anything granted before
     assert again.lease("a0") is None and again.lease("a1") is None
