@@ -7,7 +7,7 @@ deployment's prefix), and nothing else, on any key.
 
 | role       | puts                                   | subscribes to                      | other |
 |------------|----------------------------------------|------------------------------------|-------|
-| actor      | `P/actor/*/transitions`, `state`, `frame` | `P/actor/*/control`, `cmd`, `P/learner/weights`, `flow` | queries weights; token `P/alive/actor/*`; liveliness subscriber `P/actor/*/watch/*`; sees who subscribes to `frame` |
+| actor      | `P/actor/*/transitions`, `state`, `frame` | `P/actor/*/control`, `cmd`, `P/learner/weights`, `flow` | queries weights; token `P/alive/actor/*`; liveliness subscriber `P/actor/*/watch/*` |
 | learner    | `P/learner/weights`, `flow`, `stats`   | `P/actor/*/transitions`            | serves weights; token `P/alive/learner/*` |
 | supervisor | `P/actor/*/control`, `cmd` (oracle), `P/supervisor/leases`, `interventions` | `P/actor/*/state`, `P/supervisor/heartbeat` | serves `takeover`, `release`; token |
 | evaluator  | `P/evaluator/metrics`                  | `P/learner/weights`, `P/supervisor/leases` | queries weights; asks for `P/alive/learner/*`; token |
@@ -20,10 +20,12 @@ services/teleop/mtm.py (zenoh-bridge-ros2dds `[ns/]MTMR/...`, rmw_zenoh `{domain
 {type}/{hash}`): `**/MTMR/**`, `**/MTML/**`, `**/console/**`. Only station users and the `bridge`
 user (the ROS 2 bridge's login) may publish on them, so no other logged-in user can drive an actor
 through an attached MTM station. Those patterns also match keys under the prefix (an actor named
-`MTMR`); there, station and bridge users are denied (`P/**/MTMR/**`, ...) all but what their role
-grants elsewhere. The joystick and keyboard are local devices: no Zenoh keys.
+`MTMR`), so there (`P/**/MTMR/**`, ...) the bridge may do nothing and a station nothing but
+subscribe: actor ids `MTMR`, `MTML` and `console` are reserved (stations cannot command them). The joystick and keyboard are local devices: no Zenoh keys.
 
-Flows: a put travels as an *ingress* put from its publisher and an *egress* put to each subscriber,
+Flows: a put travels as an *ingress* put from its publisher and an *egress* put to each subscriber
+(and a declared publisher sends only once the router told it, by an egress `declare_subscriber`,
+that someone subscribes: the actor's frames rely on that matching status too),
 a query as an ingress query to the router and an egress query to the queryable, and its replies the
 other way; so a "subscribes" grant is ingress `declare_subscriber` + egress `put`, and so on
 (`_verbs`). `write_deployment_secrets(dir)` makes fresh random passwords, one file per user (mode
@@ -66,14 +68,14 @@ def _verbs():
         return lambda *keys: [Grant(flow, (message,), tuple(keys)) for flow, message in pairs]
 
     return {
-        "puts": grants(("ingress", "put")),
+        # a declared publisher sends only while the router has told it of a matching subscriber
+        "puts": grants(("ingress", "put"), ("egress", "declare_subscriber")),
         "subscribes": grants(("ingress", "declare_subscriber"), ("egress", "put")),
         "queries": grants(("ingress", "query"), ("egress", "reply")),
         "serves": grants(("ingress", "declare_queryable"), ("egress", "query"), ("ingress", "reply")),
         "declares_token": grants(("ingress", "liveliness_token")),
         "watches_tokens": grants(("ingress", "declare_liveliness_subscriber"), ("egress", "liveliness_token")),
         "asks_tokens": grants(("ingress", "liveliness_query"), ("egress", "liveliness_token")),
-        "sees_subscribers": grants(("egress", "declare_subscriber")),
     }
 
 
@@ -82,8 +84,7 @@ def role_grants(prefix: str = "proctor") -> dict[str, list[Grant]]:
     P, v = prefix, _verbs()
     actor = f"{P}/actor/*"
     roles = {
-        "actor": [*v["puts"](f"{actor}/transitions", f"{actor}/state", f"{actor}/frame"),
-                  *v["sees_subscribers"](f"{actor}/frame"),  # frames only while someone looks
+        "actor": [*v["puts"](f"{actor}/transitions", f"{actor}/state", f"{actor}/frame"),  # frames while matched
                   *v["subscribes"](f"{actor}/control", f"{actor}/cmd", f"{P}/learner/weights", f"{P}/learner/flow"),
                   *v["queries"](f"{P}/learner/weights"),
                   *v["declares_token"](f"{P}/alive/actor/*"),
@@ -117,7 +118,7 @@ def role_denials(prefix: str = "proctor") -> dict[str, list[Grant]]:
     """Deny rules that beat a role's grants: device-key patterns reaching into the prefix."""
     inside = tuple(f"{prefix}/{key}" for key in DEVICE_KEYS)
     beyond_station = ("put", "delete", "query", "declare_queryable", "reply", "liveliness_token")
-    return {"station": [Grant("ingress", beyond_station, inside)],
+    return {"station": [Grant("ingress", beyond_station, inside), Grant("egress", ("declare_subscriber",), inside)],
             "bridge": [Grant(flow, MESSAGES, (f"{prefix}/**",)) for flow in ("ingress", "egress")]}
 
 

@@ -41,23 +41,21 @@ USERS = {"actor": "actor", "learner": "learner", "supervisor": "supervisor", "ev
          "watcher": "watcher", "station-1": "station", "bridge": "bridge"}
 NONE: set = set()
 #: what each role may do with KEYS: put (and be received), subscribe (and receive), query (and get
-#: the reply), serve (receive queries and reply), see subscribers (a publisher's matching status)
+#: the reply), serve (receive queries and reply); a publisher sees subscribers exactly where it may put
 MAY = {
     "actor": {"put": {"transitions", "state", "frame", "mtmr_actor_state"},
-              "subscribe": {"control", "cmd", "weights", "flow"}, "query": {"weights"}, "serve": NONE,
-              "match": {"frame"}},
+              "subscribe": {"control", "cmd", "weights", "flow"}, "query": {"weights"}, "serve": NONE},
     "learner": {"put": {"weights", "flow", "stats"}, "subscribe": {"transitions"}, "query": NONE,
-                "serve": {"weights"}, "match": NONE},
+                "serve": {"weights"}},
     "supervisor": {"put": {"control", "cmd", "leases", "interventions"},
                    "subscribe": {"state", "heartbeat", "mtmr_actor_state"}, "query": NONE,
-                   "serve": {"takeover", "release"}, "match": NONE},
-    "evaluator": {"put": {"metrics"}, "subscribe": {"weights", "leases"}, "query": {"weights"}, "serve": NONE,
-                  "match": NONE},
-    "watcher": {"put": NONE, "subscribe": {"metrics", "leases"}, "query": NONE, "serve": NONE, "match": NONE},
+                   "serve": {"takeover", "release"}},
+    "evaluator": {"put": {"metrics"}, "subscribe": {"weights", "leases"}, "query": {"weights"}, "serve": NONE},
+    "watcher": {"put": NONE, "subscribe": {"metrics", "leases"}, "query": NONE, "serve": NONE},
     "station": {"put": {"cmd", "heartbeat", *DEVICE}, "subscribe": {"state", "control", "frame", "mtmr_actor_state",
                                                                     *DEVICE},
-                "query": {"takeover", "release", *DEVICE}, "serve": NONE, "match": NONE},
-    "bridge": {"put": DEVICE, "subscribe": NONE, "query": NONE, "serve": DEVICE, "match": NONE},
+                "query": {"takeover", "release", *DEVICE}, "serve": NONE},
+    "bridge": {"put": DEVICE, "subscribe": NONE, "query": NONE, "serve": DEVICE},
 }
 #: liveliness token keys, {u} = the declaring user
 TOKENS = {"alive_actor": f"{P}/alive/actor/{{u}}", "alive_learner": f"{P}/alive/learner/{{u}}",
@@ -111,22 +109,34 @@ def deployment(tmp_path):
 
 def test_puts_and_deletes_reach_the_router_only_where_the_role_may_put(deployment):
     R, clients = deployment
-    name_of = {k: n for n, k in KEYS.items()}
-    got = {"put": set(), "delete": set()}
+    got = {"publisher": set(), "session": set(), "delete": set()}
 
-    def record(sample):
-        kind = "put" if sample.kind == zenoh.SampleKind.PUT else "delete"
-        got[kind].add((sample.attachment.to_bytes().decode(), name_of.get(str(sample.key_expr), str(sample.key_expr))))
+    def observer(name):  # one per key: a publisher must learn of this subscriber to send at all
+        def record(sample):
+            user, via = sample.attachment.to_bytes().decode().split("|")
+            got["delete" if sample.kind == zenoh.SampleKind.DELETE else via].add((user, name))
+        return record
 
-    sub = R.declare_subscriber("**", record)
-    for user, s in clients.items():
+    subs = [R.declare_subscriber(key, observer(name)) for name, key in KEYS.items()]
+    # declared publishers, as the services use: they send only while they know of a subscriber
+    publishers = {(user, name): s.declare_publisher(key) for user, s in clients.items() for name, key in KEYS.items()}
+    for s in clients.values():
+        control_barrier(s)
+    for (user, _), pub in publishers.items():
+        pub.put(b"x", attachment=f"{user}|publisher".encode())
+        pub.delete(attachment=f"{user}|publisher".encode())
+    for user, s in clients.items():  # and plain session puts, which no matching status holds back
         for key in KEYS.values():
-            s.put(key, b"x", attachment=user.encode())
-            s.delete(key, attachment=user.encode())
+            s.put(key, b"x", attachment=f"{user}|session".encode())
+            s.delete(key, attachment=f"{user}|session".encode())
     for s in clients.values():
         data_barrier(s)
-    sub.undeclare()
-    assert got["put"] == expected("put")
+    matching = {un for un, pub in publishers.items() if pub.matching_status.matching}
+    for sub in subs:
+        sub.undeclare()
+    assert matching == expected("put")
+    assert got["publisher"] == expected("put")
+    assert got["session"] == expected("put")
     assert got["delete"] == set()  # nobody deletes
 
 
@@ -176,17 +186,6 @@ def test_queryables_are_reachable_only_where_the_role_may_serve(deployment):
             if reply.ok is not None:
                 served.add((reply.ok.payload.to_bytes().decode(), name))
     assert served == expected("serve")
-
-
-def test_publishers_see_subscribers_only_where_the_role_needs_it(deployment):
-    R, clients = deployment
-    for key in KEYS.values():
-        R.declare_subscriber(key, lambda s: None)
-    publishers = {(user, name): s.declare_publisher(key) for user, s in clients.items() for name, key in KEYS.items()}
-    for s in clients.values():
-        control_barrier(s)
-    matching = {un for un, pub in publishers.items() if pub.matching_status.matching}
-    assert matching == expected("match")
 
 
 def test_liveliness_tokens_only_where_the_role_declares_them(deployment):
