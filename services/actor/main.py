@@ -149,7 +149,7 @@ class ActorService:
         try:
             session = open_session(self.tc)
         except Exception as exc:  # zenoh.ZError: router unreachable
-            print(f"[actor] cannot reach the Zenoh router at {self.tc.router}: {exc}", file=sys.stderr)
+            print(f"[actor] {exc}", file=sys.stderr)
             core.close()
             return 1
         me = cfg.actor_id

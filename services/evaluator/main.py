@@ -95,7 +95,7 @@ def run(args, stop: threading.Event | None = None) -> int:
     try:
         session = open_session(tc)
     except Exception as exc:  # zenoh.ZError: router unreachable
-        print(f"[evaluator] cannot reach the Zenoh router at {tc.router}: {exc}", file=sys.stderr)
+        print(f"[evaluator] {exc}", file=sys.stderr)
         return 1
     code = 0
     with session:

@@ -66,7 +66,7 @@ def run(args, stop: threading.Event | None = None, out=None) -> int:
     try:
         session = open_session(tc)
     except Exception as exc:  # zenoh.ZError
-        print(f"[watch] cannot reach the Zenoh router at {tc.router}: {exc}", file=sys.stderr)
+        print(f"[watch] {exc}", file=sys.stderr)
         return 1
     code = 0
     with session:

@@ -160,7 +160,7 @@ def run(args, stop: threading.Event | None = None) -> int:
     try:
         session = open_session(tc)
     except Exception as exc:  # zenoh.ZError: router unreachable
-        print(f"[learner] cannot reach the Zenoh router at {tc.router}: {exc}", file=sys.stderr)
+        print(f"[learner] {exc}", file=sys.stderr)
         return 1
     with session:
         weights_pub = session.declare_publisher(K.weights, congestion_control=zenoh.CongestionControl.BLOCK,

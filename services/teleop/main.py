@@ -172,7 +172,7 @@ class Station:
         try:
             session = open_session(self.tc)
         except Exception as exc:
-            print(f"[attach] cannot reach the Zenoh router at {self.tc.router}: {exc}", file=sys.stderr)
+            print(f"[attach] {exc}", file=sys.stderr)
             return EXIT_ERROR
         with session:
             states = session.declare_subscriber(k.state(actor), zenoh.handlers.RingChannel(1))
