@@ -1,4 +1,4 @@
-"""Policy evaluation shared by `proctor train` (common/train.py) and the evaluator service.
+"""Policy evaluation shared by both topologies (the evaluator core), and its metrics files.
 
 One definition of the paper's evaluation metrics: a deterministic policy runs `episodes` episodes
 of the task on fixed seeds (`EVAL_SEED_BASE + i`, the same at every evaluation, so successive
@@ -9,7 +9,10 @@ GauzeRetrieve).
 """
 from __future__ import annotations
 
+import json
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -59,3 +62,25 @@ def evaluate_policy(env, act: Callable[[np.ndarray], np.ndarray], seeds: Sequenc
         "camera_losses": lost,
         "success_rate": success / len(returns),
     }
+
+
+def read_metrics(path) -> list[dict]:
+    """The rows of a metrics JSONL file (a torn last line from a crash ends the list)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    return rows
+
+
+def write_metrics(path, rows: list[dict]) -> None:
+    """Rewrite a metrics JSONL file atomically."""
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, path)

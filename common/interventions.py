@@ -27,7 +27,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from common.operators.base import Operator
 
 
 @dataclass(frozen=True)
@@ -107,74 +106,3 @@ class GauzeRetrieveTrigger:
 
     def resolved(self, obs: np.ndarray, segment_steps: int) -> bool:
         return segment_steps >= self.max_segment
-
-
-def make_trigger(task: str):
-    key = task.lower().replace("proctor/", "").replace("-v0", "")
-    if key in ("active_track", "activetrack"):
-        return ActiveTrackTrigger()
-    if key in ("gauze_retrieve", "gauzeretrieve"):
-        return GauzeRetrieveTrigger()
-    raise ValueError(f"no intervention trigger for task {task!r}")
-
-
-class SimulatedHuman:
-    """A scripted operator that takes over according to a schedule and a task trigger.
-
-    Call `begin_episode()` at each reset and `action(step, obs)` before each env step: it returns the
-    human action (the agent's is overwritten, Eq. 8) or None (the agent acts).
-    """
-
-    def __init__(self, operator: Operator, schedule: InterventionSchedule, trigger):
-        self.operator, self.schedule, self.trigger = operator, schedule, trigger
-        self.used = 0  # budgeted human steps spent
-        self.demo_used = 0  # demonstration steps spent
-        self.segments = 0
-        self._active = False
-        self._demo_episode = False
-        self._segment_steps = 0
-        self._episode_step = 0
-
-    def begin_episode(self) -> None:
-        self._active = False
-        self._episode_step = 0
-        self._demo_episode = self.demo_used < self.schedule.demo_steps
-        if self._demo_episode:
-            self.operator.reset()
-
-    def action(self, step: int, obs: np.ndarray) -> np.ndarray | None:
-        """The human's action for this env step, or None when the agent acts."""
-        human = self._decide(step, obs)
-        self._episode_step += 1
-        if not human:
-            return None
-        if self._demo_episode:
-            self.demo_used += 1
-        else:
-            self.used += 1
-            self._segment_steps += 1
-        return self.operator.act(obs)
-
-    def _decide(self, step: int, obs: np.ndarray) -> bool:
-        if self._demo_episode:
-            return True
-        if self._active:
-            if not self.schedule.may_continue(step, self.used) or self.trigger.resolved(obs, self._segment_steps):
-                self._active = False
-            return self._active
-        if self.schedule.may_start(step, self.used) and self.trigger.needs_help(obs, self._episode_step):
-            self._active, self._segment_steps = True, 0
-            self.segments += 1
-            self.operator.reset()
-        return self._active
-
-    @property
-    def intervening(self) -> bool:
-        return self._active or self._demo_episode
-
-    def state_dict(self) -> dict:
-        return {"used": self.used, "demo_used": self.demo_used, "segments": self.segments,
-                "schedule": asdict(self.schedule)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.used, self.demo_used, self.segments = int(state["used"]), int(state["demo_used"]), int(state["segments"])

@@ -9,7 +9,7 @@ Each round runs every learner twice: with denormal flushing on ("ftz", what `Lea
 sets by default) and off ("ieee", torch's default). The setting is per process, so SB3 gets the
 same one as ours in each block; SB3 users who do not set it see the "ieee" figure.
 
-    .venv/bin/python -m common.bench_learner --steps 25 --rounds 20 --threads 1
+    .venv/bin/python -m proctor.bench_learner --steps 25 --rounds 20 --threads 1
 
 SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
 """

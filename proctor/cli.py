@@ -6,20 +6,10 @@ import json
 import os
 import sys
 
-TASK_CHOICES = ("active_track", "gauze_retrieve")
+from common.tasks import METHODS, TASK_NAMES
+from services.run import SERVICE_COMMANDS, run_service
 
-#: Commands implemented by a service module with add_arguments(parser) and run(args); the module is
-#: imported only when its command runs, so `proctor train` never pays for zenoh and vice versa.
-SERVICE_COMMANDS = {
-    "up": ("services.up", "run the services of compose.yaml as local processes with an embedded router"),
-    "router": ("services.router.main", "an embedded Zenoh router"),
-    "actor": ("services.actor.main", "an actor: runs a simulated task, streams transitions"),
-    "learner": ("services.learner.main", "the learner: trains, broadcasts weights, checkpoints"),
-    "supervisor": ("services.supervisor.main", "the supervisor: leases, safety oracle, intervention budget"),
-    "evaluator": ("services.evaluator.main", "the evaluator: evaluates new policies, publishes metrics"),
-    "attach": ("services.teleop.main", "attach a teleop station (device) to an actor"),
-    "watch": ("services.evaluator.watch", "live view of the evaluator's metrics and the leases"),
-}
+TASK_CHOICES = TASK_NAMES
 
 
 def _single_thread() -> None:
@@ -30,7 +20,7 @@ def _single_thread() -> None:
 
 def cmd_bench_env(args) -> int:
     _single_thread()
-    from common.bench import bench_env
+    from proctor.bench import bench_env
 
     result = bench_env(args.task, steps=args.steps, resets=args.resets, seed=args.seed, policy=args.policy)
     _emit(result, args.json)
@@ -39,13 +29,13 @@ def cmd_bench_env(args) -> int:
 
 def cmd_demo(args) -> int:
     """Run each task's scripted operator for a few episodes and say what happened."""
-    from common.demo import run_demo
+    from proctor.demo import run_demo
 
     return run_demo(episodes=args.episodes, seed=args.seed)
 
 
 def cmd_train(args) -> int:
-    from common.train import TrainConfig, run_training
+    from proctor.train import TrainConfig, run_training
 
     learner = {}
     if args.batch_size:
@@ -67,7 +57,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from common.experiments import aggregate, run_experiment
+    from proctor.experiments import aggregate, run_experiment
 
     profile = "quick" if args.quick else "full"
     if args.aggregate_only:
@@ -110,7 +100,7 @@ def cmd_secure_init(args) -> int:
 
 
 def cmd_bench_learner(args) -> int:
-    from common.bench_learner import bench_learner
+    from proctor.bench_learner import bench_learner
 
     result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds)
     _emit({"bench": "learner", **result}, args.json)
@@ -149,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="one single-process training run (resumes from its checkpoint)")
     train.add_argument("--task", choices=TASK_CHOICES, default="active_track")
-    train.add_argument("--method", choices=("sac", "hi_sac", "ia_sac", "gail_sac"), default="gail_sac")
+    train.add_argument("--method", choices=METHODS, default="gail_sac")
     train.add_argument("--steps", type=int, help="env steps (default 10,000 / 40,000)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--budget", type=int, help="human intervention steps (default 500 / 1,000)")
@@ -234,20 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def run_service_command(name: str, argv: list[str]) -> int:
-    import importlib
-
-    module_name, description = SERVICE_COMMANDS[name]
-    module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"proctor {name}", description=description)
-    module.add_arguments(parser)
-    return int(module.run(parser.parse_args(argv)) or 0)
-
-
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SERVICE_COMMANDS:
-        return run_service_command(argv[0], argv[1:])
+        return run_service(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

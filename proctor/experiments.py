@@ -64,7 +64,7 @@ def cell_key(c: dict) -> str:
 
 def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None) -> dict:
     """Train one cell (resuming if it has a checkpoint); on completion write its result JSON."""
-    from common.train import TrainConfig, run_training
+    from proctor.train import TrainConfig, run_training
 
     cfg = TrainConfig(**cell, run_dir=run_dir)
     prefix = f"[{cell_key(cell)}]"

@@ -4,7 +4,7 @@ One environment step, one `ingest`, one `update` per step (after `learning_start
 steps), then the deterministic policy is evaluated over `eval_episodes` episodes. Pendulum's torque
 box is [-2, 2]; the learner works in [-1, 1], so actions are scaled by 2 at the env boundary.
 
-    .venv/bin/python -m common.pendulum_check --steps 15000 --seed 0
+    .venv/bin/python -m proctor.pendulum_check --steps 15000 --seed 0
 """
 from __future__ import annotations
 

@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.evaluation import read_metrics, write_metrics
+
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_FORMAT = 2
 
@@ -91,27 +93,6 @@ class TrainConfig:
 
 def cell_name(cfg: TrainConfig) -> str:
     return f"{cfg.task}-{cfg.method}-b{cfg.budget}-s{cfg.seed}"
-
-
-def read_metrics(path: Path) -> list[dict]:
-    """The rows of a metrics JSONL file (a torn last line from a crash ends the list)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                break
-    return rows
-
-
-def write_metrics(path: Path, rows: list[dict]) -> None:
-    tmp = Path(path).with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
 
 
 def _comparable(d: dict) -> dict:

@@ -49,7 +49,7 @@ def _processes(*argvs, env=None, log_dir: Path):
     try:
         for i, argv in enumerate(argvs):
             log = (log_dir / f"{i}-{argv[0]}.log").open("w")
-            procs.append((subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
+            procs.append((subprocess.Popen([sys.executable, "-m", "services.run", *argv], stdout=log, stderr=subprocess.STDOUT,
                                            env={**os.environ, "OMP_NUM_THREADS": "1", **(env or {})},
                                            start_new_session=True), log))
         yield [p for p, _ in procs]

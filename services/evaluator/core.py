@@ -60,16 +60,14 @@ class EvaluatorConfig:
     """this evaluator's id in its liveliness token P/alive/evaluator/{id}"""
 
     def resolved(self) -> "EvaluatorConfig":
-        from common.train import TASK_DEFAULTS
+        from common.tasks import task_spec
 
-        if self.task not in TASK_DEFAULTS:
-            raise ValueError(f"unknown task {self.task!r}; choose from {sorted(TASK_DEFAULTS)}")
-        cfg = dataclasses.replace(self)
-        d = TASK_DEFAULTS[cfg.task]
+        spec = task_spec(self.task)
+        cfg = dataclasses.replace(self, task=spec.name)
         if cfg.episodes is None:
-            cfg.episodes = d["eval_episodes"]
+            cfg.episodes = spec.eval_episodes
         if cfg.episode_steps is None:
-            cfg.episode_steps = d["eval_episode_steps"] or 0
+            cfg.episode_steps = spec.eval_episode_steps or 0
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / f"up-{cfg.task}" / "evaluator")
         problems = []
@@ -95,7 +93,7 @@ class EvaluatorCore:
 
     def __init__(self, config: EvaluatorConfig, env=None):
         from common.envs import make
-        from common.train import read_metrics
+        from common.evaluation import read_metrics
 
         self.config = cfg = config.resolved()
         self.env = env if env is not None else make(cfg.task).unwrapped

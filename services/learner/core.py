@@ -85,16 +85,14 @@ class LearnerServiceConfig:
 
     def resolved(self) -> "LearnerServiceConfig":
         """A copy with the task defaults filled in; raises ValueError on a bad value."""
-        from common.train import TASK_DEFAULTS
+        from common.tasks import task_spec
 
-        if self.task not in TASK_DEFAULTS:
-            raise ValueError(f"unknown task {self.task!r}; choose from {sorted(TASK_DEFAULTS)}")
-        cfg = dataclasses.replace(self, learner=dict(self.learner))
-        d = TASK_DEFAULTS[cfg.task]
+        spec = task_spec(self.task)
+        cfg = dataclasses.replace(self, task=spec.name, learner=dict(self.learner))
         if cfg.steps is None:
-            cfg.steps = d["steps"]
+            cfg.steps = spec.steps
         if cfg.learning_starts is None:
-            cfg.learning_starts = d["learning_starts"]
+            cfg.learning_starts = spec.learning_starts
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / f"up-{cfg.task}-{cfg.method}-s{cfg.seed}" / "learner")
         if "hidden" in cfg.learner:

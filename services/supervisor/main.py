@@ -27,14 +27,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from common.protocol import Keys, ProtocolError, decode, encode
-from common.tasks import METHODS, task_spec
+from common.tasks import METHODS, TASK_NAMES, task_spec
 from common.transport import RejectCounter, TransportConfig, open_session
 from services.supervisor.core import RESERVED_STATIONS, Supervisor, SupervisorConfig
 
 log = logging.getLogger("proctor.supervisor")
 
-#: Budget and run length per task when not given (the paper's protocol, as common.train uses).
-TASK_DEFAULTS = {"active_track": (500, 10_000), "gauze_retrieve": (1_000, 40_000)}
 #: Queued states kept at most (a stalled loop drops the oldest; budget counting uses env_steps deltas).
 MAX_QUEUED_STATES = 10_000
 
@@ -51,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--prefix", help="key-expression prefix (default $PROCTOR_PREFIX or proctor)")
     parser.add_argument("--id", default="main", help="supervisor id for the liveliness token")
     parser.add_argument("--ttl", type=float, default=1.0, help="lease duration in seconds (stations heartbeat every ttl/4)")
-    parser.add_argument("--task", choices=tuple(TASK_DEFAULTS), default="active_track",
+    parser.add_argument("--task", choices=TASK_NAMES, default="active_track",
                         help="the oracle's task (trigger and scripted operator)")
     parser.add_argument("--method", choices=METHODS, default="gail_sac",
                         help="the learner's method: plain sac gets no interventions (budget 0 whatever --budget says)")
@@ -71,7 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def config_from_args(args) -> tuple[SupervisorConfig, TransportConfig]:
-    budget, total = TASK_DEFAULTS[args.task]
+    spec = task_spec(args.task)
+    budget, total = spec.budget, spec.steps
     cfg = SupervisorConfig(
         ttl=args.ttl, actors=_csv(args.actors),
         budget=task_spec(args.task).budget_for(args.method, budget if args.budget is None else args.budget),
@@ -239,9 +238,9 @@ class SupervisorService:
         return reply
 
     def _oracle_states(self) -> dict:
-        from services.supervisor.oracle import _task_key
+        from common.tasks import task_name
 
-        return {a: s for a, s in self.latest.items() if _task_key(s["task"]) == self.oracle.task}
+        return {a: s for a, s in self.latest.items() if task_name(s["task"]) == self.oracle.task}
 
     def _publish_controls(self, controls) -> None:
         for c in controls:

@@ -1,13 +1,15 @@
 """The safety oracle: a station inside the supervisor that takes over an actor about to fail.
 
-From each actor's latest `state` it decides when to take over (ActiveTrack: the cube near the image
-edge or out of view, `common.interventions.ActiveTrackTrigger`, the simulated human's trigger;
-GauzeRetrieve: the tool tip outside the safe workspace box, `WorkspaceTrigger`), asks for a lease of
-kind `oracle` through `Supervisor.takeover` like any station (so humans preempt it and the budget
-limits it), drives the actor with the task's scripted operator, one `cmd` per new state `seq` (it
-never runs ahead of the actor), and releases when the trigger says resolved, the episode ends, the
-actor holds, stops publishing or never acknowledges the lease (`ack_timeout`). Transport-free: `poll` returns the cmd and control messages the
-shell publishes.
+From each actor's latest `state` it decides when to take over with the task's one trigger
+(`common.tasks`: ActiveTrack, the cube near the image edge or out of view; GauzeRetrieve, the agent
+has not got the gauze after a few steps of an episode), asks for a lease of kind `oracle` through
+`Supervisor.takeover` like any station (so humans preempt it and the budget limits it), drives the
+actor with the task's scripted operator, one `cmd` per new state `seq` (it never runs ahead of the
+actor), and releases when the trigger says resolved, the episode ends, the actor holds, stops
+publishing or never acknowledges the lease (`ack_timeout`). While the supervisor's initial
+demonstration is open (`demo_steps`), the first state of each episode starts a lease of kind `demo`
+instead: the whole episode, not budgeted. Transport-free: `poll` returns the cmd and control
+messages the shell publishes.
 
 The protocol (`InterventionSchedule`): a lease starts only inside the window and below the
 allowance curve (`may_start`). Before each command the oracle checks that the window is still open
@@ -26,66 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.interventions import ActiveTrackTrigger, InterventionSchedule
+from common.interventions import InterventionSchedule
 from common.operators import OperatorQuality, make_operator
+from common.tasks import task_spec
 from services.supervisor.core import ORACLE, Supervisor
-
-#: Observation size per task (states of another shape are ignored and counted).
-OBS_DIMS = {"active_track": 10, "gauze_retrieve": 16}
-#: GauzeRetrieve observation indices of the tool tip x and z (cm, task frame).
-GAUZE_TIP_X, GAUZE_TIP_Z = 0, 2
-
-
-def _task_key(task: str) -> str:
-    key = task.lower().replace("proctor/", "").replace("-v0", "").replace("-", "_")
-    return {"activetrack": "active_track", "gauzeretrieve": "gauze_retrieve"}.get(key, key)
-
-
-class WorkspaceTrigger:
-    """GauzeRetrieve: the tool tip has left the safe box, the env's workspace shrunk by `margin`.
-
-    The env clips the tip to x in WORKSPACE_X and z in WORKSPACE_Z; the safe box keeps `margin` cm
-    away from the x limits and the top. The bottom is the tray, where the grasp happens (the tip goes
-    down to ~0.05 cm), so it has no margin. Resolved once the tip is back inside the box shrunk by
-    `2 margin` (hysteresis), or after `max_segment` steps.
-    """
-
-    def __init__(self, margin: float = 0.5, max_segment: int = 30, workspace_x=None, workspace_z=None):
-        if workspace_x is None or workspace_z is None:
-            from common.envs.gauze_retrieve import WORKSPACE_X, WORKSPACE_Z
-
-            workspace_x = workspace_x or tuple(100.0 * v for v in WORKSPACE_X)
-            workspace_z = workspace_z or tuple(100.0 * v for v in WORKSPACE_Z)
-        self.x, self.z = tuple(workspace_x), tuple(workspace_z)  # cm
-        if not 0 <= 2 * margin < min(self.x[1] - self.x[0], self.z[1] - self.z[0]) / 2:
-            raise ValueError(f"margin {margin} cm is too large for workspace x {self.x}, z {self.z}")
-        self.margin, self.max_segment = float(margin), int(max_segment)
-
-    def safe_box(self, margin: float | None = None) -> tuple[tuple[float, float], tuple[float, float]]:
-        """(x range, z range) in cm of the box `margin` (default: the trigger's) inside the workspace."""
-        m = self.margin if margin is None else margin
-        return (self.x[0] + m, self.x[1] - m), (self.z[0], self.z[1] - m)
-
-    def inside(self, obs, margin: float | None = None) -> bool:
-        (x0, x1), (z0, z1) = self.safe_box(margin)
-        x, z = float(obs[GAUZE_TIP_X]), float(obs[GAUZE_TIP_Z])
-        return x0 <= x <= x1 and z0 <= z <= z1
-
-    def needs_help(self, obs, episode_step: int) -> bool:
-        return not self.inside(obs)
-
-    def resolved(self, obs, segment_steps: int) -> bool:
-        return self.inside(obs, 2 * self.margin) or segment_steps >= self.max_segment
-
-
-def make_oracle_trigger(task: str):
-    """The oracle's trigger for a task: ActiveTrackTrigger, or WorkspaceTrigger for GauzeRetrieve."""
-    key = _task_key(task)
-    if key == "active_track":
-        return ActiveTrackTrigger()
-    if key == "gauze_retrieve":
-        return WorkspaceTrigger()
-    raise ValueError(f"no safety oracle for task {task!r}")
 
 
 @dataclass
@@ -132,9 +78,10 @@ class SafetyOracle:
                  stall: float = 1.0, kick: float = 0.02, ack_timeout: float = 1.0, wall=None):
         import time
 
-        self.task = _task_key(task)
+        self.spec = task_spec(task)
+        self.task = self.spec.name
         self.schedule = schedule
-        self.trigger = trigger if trigger is not None else make_oracle_trigger(task)
+        self.trigger = trigger if trigger is not None else self.spec.make_trigger()
         self.quality, self.seed = quality, seed
         self.stall, self.kick, self.ack_timeout = float(stall), float(kick), float(ack_timeout)
         self.wall = wall or time.time
@@ -183,7 +130,7 @@ class SafetyOracle:
         """Act on an actor's latest state: take over, command, resend, heartbeat or release."""
         out = OracleOutput()
         actor = state["actor"]
-        if np.shape(state["obs"]) != (OBS_DIMS[self.task],):
+        if np.shape(state["obs"]) != (self.spec.obs_dim,):
             self.ignored += 1
             return out
         tr = self._track(actor)

@@ -447,7 +447,7 @@ def test_config_validation():
 
 
 def test_sac_learns_pendulum():
-    from common.pendulum_check import run
+    from proctor.pendulum_check import run
 
     result = run(steps=PENDULUM_STEPS, seed=0, eval_episodes=5)
     assert result["mean_return"] >= PENDULUM_BOUND, result
@@ -458,7 +458,7 @@ PENDULUM_BOUND = -600.0
 
 
 def test_bench_learner_smoke():
-    from common.bench_learner import bench_learner
+    from proctor.bench_learner import bench_learner
 
     result = bench_learner(steps=2, rounds=1, warmup=1, include_sb3=False)
     assert result["sb3"] is None and result["sb3_reason"]

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from common.cli import SERVICE_COMMANDS
+from services.run import SERVICE_COMMANDS
 from services.up import UpConfig, interpolate, load_services
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@ K = Keys()
 
 
 def spawn(*argv, log):
-    return subprocess.Popen([sys.executable, "-m", "common.cli", *argv], cwd=ROOT, stdout=log,
+    return subprocess.Popen([sys.executable, "-m", "services.run", *argv], cwd=ROOT, stdout=log,
                             stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 

@@ -6,7 +6,7 @@ import pytest
 from common.envs.active_track import ActiveTrackEnv
 from common.protocol import decode, encode
 from services.supervisor.core import NO_STATION, ORACLE, Supervisor, SupervisorConfig
-from services.supervisor.oracle import SafetyOracle, WorkspaceTrigger, make_oracle_trigger
+from services.supervisor.oracle import SafetyOracle
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -172,57 +172,11 @@ def test_oracle_resends_until_the_actor_acknowledges_then_releases_on_stall():
     assert sup.lease("a0") is None and oracle.releases == 2
 
 
-def test_gauze_workspace_trigger_from_env_limits():
-    trig = make_oracle_trigger("gauze_retrieve")
-    assert isinstance(trig, WorkspaceTrigger)
-    (x0, x1), (z0, z1) = trig.safe_box()
-    assert (x0, x1) == pytest.approx((-4.5, 4.5)) and z1 == pytest.approx(5.5) and z0 == pytest.approx(0.05)
-    obs = np.zeros(16, np.float32)
-    obs[0], obs[2] = 0.0, 2.0
-    assert not trig.needs_help(obs, 0)
-    obs[2] = 0.05  # down at the tray, where the grasp happens: fine
-    assert not trig.needs_help(obs, 0)
-    obs[0] = 4.8
-    assert trig.needs_help(obs, 0) and not trig.resolved(obs, 1)
-    obs[0] = 4.2  # back inside the safe box but not past the hysteresis
-    assert not trig.needs_help(obs, 0) and not trig.resolved(obs, 1)
-    obs[0] = 3.9
-    assert trig.resolved(obs, 1)
-    obs[0], obs[2] = 0.0, 5.8  # near the top
-    assert trig.needs_help(obs, 0)
-    assert trig.resolved(obs, trig.max_segment)
-    with pytest.raises(ValueError):
-        WorkspaceTrigger(margin=3.0)
+def test_the_oracle_uses_the_task_specs_one_trigger():
+    from common.interventions import ActiveTrackTrigger, GauzeRetrieveTrigger
 
-
-def test_gauze_oracle_brings_the_tool_back_into_the_safe_box():
-    from common.envs.gauze_retrieve import GauzeRetrieveEnv
-
-    steps = 600
-    env_a, env_b = GauzeRetrieveEnv(), GauzeRetrieveEnv()
-    trig = WorkspaceTrigger()
-
-    def outside_fraction(actor, sup=None, oracle=None):
-        out = 0
-        now = 0.0
-        for _ in range(steps):
-            if sup is not None:
-                exchange(actor, sup, oracle, now)
-            actor.step()
-            out += not trig.inside(actor.obs)
-            now += 0.01
-        return out / steps
-
-    try:
-        alone = outside_fraction(LoopbackActor(env_a, task="gauze_retrieve", seed=4))
-        sup = Supervisor(SupervisorConfig(budget=steps, total_steps=steps, window=1.0))
-        oracle = SafetyOracle("gauze_retrieve", sup.schedule, seed=0)
-        helped = outside_fraction(LoopbackActor(env_b, task="gauze_retrieve", seed=4), sup, oracle)
-    finally:
-        env_a.close()
-        env_b.close()
-    assert oracle.takeovers >= 1
-    assert helped < alone / 2, (helped, alone)
+    assert isinstance(SafetyOracle("active_track").trigger, ActiveTrackTrigger)
+    assert isinstance(SafetyOracle("proctor/GauzeRetrieve-v0").trigger, GauzeRetrieveTrigger)
 
 
 def run_actors(actors, sup, oracle, rounds, dt=0.01):
