@@ -1,7 +1,7 @@
 """`proctor up`: run the services of compose.yaml as local processes with an embedded Zenoh router.
 
 The same file drives `docker compose up`. Here every service except the Zenoh router image runs as
-a child process (`python -m common.cli …`), with the ${PROCTOR_*} variables of compose.yaml set
+a child process (`python -m services.run …`), with the ${PROCTOR_*} variables of compose.yaml set
 from our flags, PROCTOR_ROUTER pointing at the embedded router, and the `actor-*` services replaced
 by `--actors N` copies of the first. Logs stream to stdout with a `[service]` prefix and to
 `<run-dir>/logs/<service>.log`. The run ends when the learner exits (its --steps are done): the
@@ -101,7 +101,7 @@ def service_user(name: str) -> str:
 def _python_command(command: list[str]) -> list[str]:
     """`proctor …` -> this interpreter running the CLI module (works without the venv on PATH)."""
     if command and command[0] == "proctor":
-        return [sys.executable, "-m", "common.cli", *command[1:]]
+        return [sys.executable, "-m", "services.run", *command[1:]]
     return command
 
 
@@ -174,7 +174,7 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     (run_dir / "up.json").write_text(json.dumps(resolved, indent=2) + "\n")
     echo(f"[up] run directory {run_dir}; router {endpoint}; services: {', '.join(services)}")
 
-    router_argv = [sys.executable, "-m", "common.cli", "router", "--listen", endpoint]
+    router_argv = [sys.executable, "-m", "services.run", "router", "--listen", endpoint]
     credentials = {}
     if not cfg.insecure:
         from common.security import write_deployment_secrets

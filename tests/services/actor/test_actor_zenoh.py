@@ -208,7 +208,7 @@ def test_cli_process_exits_cleanly_on_sigterm(router, session):
     states = Collector(session, K.state("p1"), "state")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "actor", "--actor-id", "p1", "--router", router, "--step-rate", "100"],
+        [sys.executable, "-m", "services.run", "actor", "--actor-id", "p1", "--router", router, "--step-rate", "100"],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         states.wait_for(lambda s: s["env_steps"] > 5, timeout=30, what="the process's first steps")
