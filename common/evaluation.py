@@ -84,3 +84,22 @@ def write_metrics(path, rows: list[dict]) -> None:
     tmp = Path(path).with_suffix(".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, path)
+
+
+def run_summary(learner: dict, budget: dict, rows: list[dict]) -> dict:
+    """The figures of a run's summary.json that both topologies write, from the learner's
+    `summary_fields()`, the supervisor's `budget()` and the evaluator's rows.
+
+    human_steps are the budgeted human steps (the human transitions less the demonstration)."""
+    demo = int(budget.get("demo_steps", 0))
+    return {
+        "env_steps": int(learner["env_steps"]),
+        "human_steps": int(learner["human_transitions"]) - demo,
+        "demo_steps": demo,
+        "last_human_env_step": int(learner["last_human_env_step"]),
+        "budget": int(budget["budget"]),
+        "final_return": rows[-1]["return_mean"] if rows else None,
+        "replay_sha256": learner["replay_sha256"],
+        "weights_sha256": learner["weights_sha256"],
+        "policy_version": int(learner["policy_version"]),
+    }

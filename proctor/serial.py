@@ -91,7 +91,6 @@ class SerialRun:
             every_env_steps=cfg.eval_every, plot=False, run_dir=str(self.dir)))
         self.rows: list[dict] = []
         self.events: list[dict] = []
-        self.last_human_env_step = 0
         self.train_episodes = self.train_camera_losses = self.train_successes = 0
 
         a = ACTOR_ID
@@ -107,30 +106,20 @@ class SerialRun:
     # ------------------------------------------------------------------ the roles' handlers
 
     def _supervise(self, key: str, state: dict) -> None:
-        sup, now = self.supervisor, self.now
-        controls = sup.on_state(state, now)
-        controls += sup.expire(now)
-        cmds = []
-        if self.oracle is not None:
-            out = self.oracle.step(state, sup, now)
-            controls += out.controls
-            cmds = out.cmds
-        for c in controls:
+        from services.supervisor.node import answer_state
+
+        answer = answer_state(self.supervisor, self.oracle, state, self.now)
+        for c in answer.controls:
             self.bus.publish(self.keys.control(c["actor"]), "control", c)
-        for m in cmds:
+        for m in answer.cmds:
             self.bus.publish(self.keys.cmd(m["actor"]), "cmd", m)
-        for ev in sup.pop_events():
+        for ev in answer.events:
             self.bus.publish(self.keys.interventions, "intervention", ev)
-        self.bus.publish(self.keys.leases, "leases", sup.leases_message(now))
+        self.bus.publish(self.keys.leases, "leases", self.supervisor.leases_message(self.now))
 
     def _learn(self, key: str, batch: dict) -> None:
-        learner = self.learner
-        learner.on_transitions(batch)
-        while True:
-            if learner.train(self.now):
-                self.bus.publish(self.keys.weights, "weights", learner.weights_message())
-            if learner.updates_due() == 0:
-                break
+        for weights in self.learner.learn(batch, self.now):
+            self.bus.publish(self.keys.weights, "weights", weights)
 
     # ------------------------------------------------------------------ one env step
 
@@ -152,8 +141,6 @@ class SerialRun:
         episode = actor.episode
         if not actor.tick(self.now):
             raise RuntimeError(f"the actor did not step in mode {actor.mode} (serial topology: it always must)")
-        if actor.last_human:
-            self.last_human_env_step = actor.env_steps
         if actor.episode != episode:
             self.train_episodes += 1
             self.train_camera_losses += bool(actor.last_episode.get("camera_lost"))
@@ -201,21 +188,9 @@ class SerialRun:
 
     def summary_fields(self) -> dict:
         """The fields of `summary.json` that both topologies write (digests of replay and weights)."""
-        from common.learner import weights_sha256
+        from common.evaluation import run_summary
 
-        learner = self.learner.learner
-        demo = self.supervisor.demo_used
-        return {
-            "env_steps": self.actor.env_steps,
-            "human_steps": self.actor.human_steps - demo,
-            "demo_steps": demo,
-            "last_human_env_step": self.last_human_env_step,
-            "budget": self.supervisor.schedule.budget,
-            "final_return": self.rows[-1]["return_mean"] if self.rows else None,
-            "replay_sha256": learner.replay.digest.hex(),
-            "weights_sha256": weights_sha256(learner.weights()),
-            "policy_version": learner.policy_version,
-        }
+        return run_summary(self.learner.summary_fields(), self.supervisor.budget(), self.rows)
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -229,7 +204,7 @@ class SerialRun:
             "oracle": oracle_state(self.oracle) if self.oracle is not None else None,
             "learner": self.learner.state_dict(),
             "rows": list(self.rows), "events": list(self.events),
-            "counters": {"last_human_env_step": self.last_human_env_step, "train_episodes": self.train_episodes,
+            "counters": {"train_episodes": self.train_episodes,
                          "train_camera_losses": self.train_camera_losses, "train_successes": self.train_successes},
         }
 

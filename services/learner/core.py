@@ -176,6 +176,8 @@ class LearnerService:
         self.lag_count = 0
         self.weights_sent = 0
         self.last_weights_version = -1
+        self.last_human_env_step = 0
+        """the ingested-transition count (the run's env step) at the newest human transition"""
         # this learner's incarnation: kept across checkpoint restores, new for a fresh learner, so
         # actors accept a fresh learner's (lower) weight versions instead of ignoring them for good
         self.run_id = secrets.token_hex(8)
@@ -233,6 +235,8 @@ class LearnerService:
             return 0
         versions = np.asarray(batch["policy_version"], np.int64)
         n_human = int(np.count_nonzero(batch["human"]))
+        if n_human:
+            self.last_human_env_step = self.learner.ingested - n + int(np.flatnonzero(batch["human"])[-1]) + 1
         s.batches += 1
         s.transitions += n
         s.human += n_human
@@ -322,6 +326,28 @@ class LearnerService:
                 return True
         return self.learner.ready and self.last_weights_version < 0
 
+    def learn(self, msg: dict, now: float | None = None) -> list[dict]:
+        """Ingest one `transitions` message and do every update it makes owed; returns the `weights`
+        messages due on the way, in order. The step of both topologies' learner (serial, and
+        `--sync`): after it the learner is exactly where `proctor train` would be."""
+        self.on_transitions(msg)
+        out = []
+        while True:
+            if self.train(now):
+                out.append(self.weights_message())
+            if self.updates_due() == 0:
+                return out
+
+    def summary_fields(self) -> dict:
+        """What the learner contributes to a run's summary.json: counts and digests."""
+        from common.learner import weights_sha256
+
+        m = self.learner.metrics()
+        return {"env_steps": self.env_steps, "human_transitions": int(m["replay/human"]),
+                "last_human_env_step": self.last_human_env_step, "policy_version": self.learner.policy_version,
+                "learner_steps": self.learner.updates, "replay_sha256": self.learner.replay.digest.hex(),
+                "weights_sha256": weights_sha256(self.learner.weights())}
+
     def _mark_rate(self, now: float) -> None:
         if self._rate_mark is None:
             self._rate_mark = (now, self.learner.updates)
@@ -385,7 +411,8 @@ class LearnerService:
             "counters": {"gaps": self.gaps, "duplicates": self.duplicates, "restarts": self.restarts,
                          "after_done": self.after_done, "skipped_updates": self.skipped_updates,
                          "lag_sum": self.lag_sum, "lag_count": self.lag_count, "weights_sent": self.weights_sent,
-                         "last_weights_version": self.last_weights_version, "run_id": self.run_id},
+                         "last_weights_version": self.last_weights_version, "run_id": self.run_id,
+                         "last_human_env_step": self.last_human_env_step},
             "rejects": self.rejects.snapshot(),
         }
 
