@@ -51,6 +51,10 @@ class Keys:
     def cmd(self, actor: str = "*") -> str:
         return f"{self.prefix}/actor/{actor}/cmd"
 
+    def sync(self, actor: str = "*") -> str:
+        """Lock-step answers to an actor (`--sync`): the supervisor's per state, the learner's per batch."""
+        return f"{self.prefix}/actor/{actor}/sync"
+
     def watch(self, actor: str = "*", station: str = "*") -> str:
         """Liveliness token of a station looking at an actor (the actor then steps in real time)."""
         return f"{self.prefix}/actor/{actor}/watch/{station}"
@@ -198,6 +202,13 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
     },
     # learner -> anyone
     "learner_stats": {"sent": (_FLOAT, True), "stats": (_MAP, True)},
+    # supervisor / learner -> actor, lock-step mode only: "state `seq` answered" (supervisor: the
+    # actor then needs control epoch >= `epoch` and, if cmd_seq >= 0, that command) or "batch `seq`
+    # ingested and trained on" (learner: the actor then needs weights version >= weights_version)
+    "sync": {
+        "actor": (_STR, True), "role": (_STR, True), "seq": (_INT, True), "epoch": (_INT, True),
+        "cmd_seq": (_INT, True), "weights_version": (_INT, True), "sent": (_FLOAT, True),
+    },
     # learner -> actors: how many env steps the learner is ready to take (flow control)
     "flow": {
         "sent": (_FLOAT, True), "learner": (_STR, True), "allowed_env_steps": (_INT, True),
@@ -315,6 +326,8 @@ def _check_semantics(kind: str, m: dict) -> None:
         raise ProtocolError(f"control: mode must be one of {MODES}, got {m['mode']!r}")
     elif kind == "state" and m["mode"] not in MODES:
         raise ProtocolError(f"state: mode must be one of {MODES}")
+    elif kind == "sync" and m["role"] not in ("supervisor", "learner"):
+        raise ProtocolError(f"sync: role must be supervisor or learner, got {m['role']!r}")
     elif kind == "takeover" and m["kind"] not in LEASE_KINDS:
         raise ProtocolError(f"takeover: kind must be one of {LEASE_KINDS}")
     elif kind == "weights":

@@ -85,15 +85,16 @@ def role_grants(prefix: str = "proctor") -> dict[str, list[Grant]]:
     actor = f"{P}/actor/*"
     roles = {
         "actor": [*v["puts"](f"{actor}/transitions", f"{actor}/state", f"{actor}/frame"),  # frames while matched
-                  *v["subscribes"](f"{actor}/control", f"{actor}/cmd", f"{P}/learner/weights", f"{P}/learner/flow"),
+                  *v["subscribes"](f"{actor}/control", f"{actor}/cmd", f"{actor}/sync", f"{P}/learner/weights",
+                                   f"{P}/learner/flow"),
                   *v["queries"](f"{P}/learner/weights"),
                   *v["declares_token"](f"{P}/alive/actor/*"),
                   *v["watches_tokens"](f"{actor}/watch/*")],
-        "learner": [*v["puts"](f"{P}/learner/weights", f"{P}/learner/flow", f"{P}/learner/stats"),
+        "learner": [*v["puts"](f"{P}/learner/weights", f"{P}/learner/flow", f"{P}/learner/stats", f"{actor}/sync"),
                     *v["subscribes"](f"{actor}/transitions"),
                     *v["serves"](f"{P}/learner/weights"),
                     *v["declares_token"](f"{P}/alive/learner/*")],
-        "supervisor": [*v["puts"](f"{actor}/control", f"{actor}/cmd", f"{P}/supervisor/leases",
+        "supervisor": [*v["puts"](f"{actor}/control", f"{actor}/cmd", f"{actor}/sync", f"{P}/supervisor/leases",
                                   f"{P}/supervisor/interventions"),
                        *v["subscribes"](f"{actor}/state", f"{P}/supervisor/heartbeat"),
                        *v["serves"](f"{P}/supervisor/takeover", f"{P}/supervisor/release"),

@@ -21,7 +21,7 @@ A = f"{P}/actor/a0"
 #: name -> a concrete key of that kind
 KEYS = {
     "transitions": f"{A}/transitions", "state": f"{A}/state", "frame": f"{A}/frame", "control": f"{A}/control",
-    "cmd": f"{A}/cmd", "weights": f"{P}/learner/weights", "flow": f"{P}/learner/flow", "stats": f"{P}/learner/stats",
+    "cmd": f"{A}/cmd", "sync": f"{A}/sync", "weights": f"{P}/learner/weights", "flow": f"{P}/learner/flow", "stats": f"{P}/learner/stats",
     "takeover": f"{P}/supervisor/takeover", "release": f"{P}/supervisor/release",
     "heartbeat": f"{P}/supervisor/heartbeat", "leases": f"{P}/supervisor/leases",
     "interventions": f"{P}/supervisor/interventions", "metrics": f"{P}/evaluator/metrics",
@@ -44,10 +44,10 @@ NONE: set = set()
 #: the reply), serve (receive queries and reply); a publisher sees subscribers exactly where it may put
 MAY = {
     "actor": {"put": {"transitions", "state", "frame", "mtmr_actor_state"},
-              "subscribe": {"control", "cmd", "weights", "flow"}, "query": {"weights"}, "serve": NONE},
-    "learner": {"put": {"weights", "flow", "stats"}, "subscribe": {"transitions"}, "query": NONE,
+              "subscribe": {"control", "cmd", "sync", "weights", "flow"}, "query": {"weights"}, "serve": NONE},
+    "learner": {"put": {"weights", "flow", "stats", "sync"}, "subscribe": {"transitions"}, "query": NONE,
                 "serve": {"weights"}},
-    "supervisor": {"put": {"control", "cmd", "leases", "interventions"},
+    "supervisor": {"put": {"control", "cmd", "sync", "leases", "interventions"},
                    "subscribe": {"state", "heartbeat", "mtmr_actor_state"}, "query": NONE,
                    "serve": {"takeover", "release"}},
     "evaluator": {"put": {"metrics"}, "subscribe": {"weights", "leases"}, "query": {"weights"}, "serve": NONE},
