@@ -183,7 +183,7 @@ class Station:
             self._hb_pub = session.declare_publisher(
                 k.heartbeat, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
             token = session.liveliness().declare_token(k.alive("station", core.station_id))
-            watching = session.liveliness().declare_token(k.watch(actor, core.station_id))  # noqa: F841 (real time)
+            watching = session.liveliness().declare_token(k.watch(actor, core.station_id))  # noqa: F841 (kept: dropped = undeclared)
             if renderer is not None:
                 self._start_view(session, renderer)
             try:
