@@ -3,13 +3,14 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from common.protocol import SCHEMAS
-from common.transport import free_tcp_endpoint
+from common.protocol import SCHEMAS, Keys, decode
+from common.transport import TransportConfig, free_tcp_endpoint, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -19,7 +20,7 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
     endpoint = free_tcp_endpoint()
     run_dir = tmp_path / "run"
     up = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "up", "--actors", "2", "--steps", "800", "--router", endpoint,
+        [sys.executable, "-m", "services.run", "up", "--actors", "2", "--steps", "800", "--router", endpoint,
          "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     password = run_dir / "secrets" / "watcher.password"  # up makes fresh credentials for every run
@@ -28,11 +29,17 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
             break
         time.sleep(0.1)
     time.sleep(1.0)
+    view = {}  # a station's view of actor-1, meanwhile
+    viewer = threading.Thread(target=lambda: view.update(
+        look_at_actor(endpoint, run_dir / "secrets" / "station.password", "actor-1")), daemon=True)
+    viewer.start()
     env = {**os.environ, "PROCTOR_ZENOH_USER": "watcher", "PROCTOR_ZENOH_PASSWORD_FILE": str(password)}
     watch = subprocess.run(
-        [sys.executable, "-m", "common.cli", "watch", "--once", "--json", "--router", endpoint, "--timeout", "240"],
+        [sys.executable, "-m", "services.run", "watch", "--once", "--json", "--router", endpoint, "--timeout", "240"],
         cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     out, _ = up.communicate(timeout=400)
+    viewer.join(10)
+    print(f"view of actor-1 under proctor up: {view}")
     assert up.returncode == 0, out[-4000:]
     assert watch.returncode == 0, watch.stdout + watch.stderr
     metrics = json.loads(watch.stdout.strip().splitlines()[-1])
@@ -54,3 +61,28 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
     assert stats["human"] > 0  # the oracle and the scripted station intervened, and it was learned from
     station_log = (run_dir / "logs" / "station.log").read_text()
     assert "granted actor-0" in station_log
+    # a station's view of actor-1 got camera frames, and actor-1 was paced at 0.05 s while watched
+    # (its agent steps are also held back by the learner's flow control here: the 20 Hz itself is
+    # measured in tests/services/actor/test_actor_zenoh.py)
+    assert view["frames"] >= 3 and view["image_shape"] == (128, 128, 3), view
+    assert view["watched_states"] > 0 and view["step_period"] == 0.05, view
+
+
+def look_at_actor(endpoint: str, password_file: Path, actor: str, timeout: float = 60.0) -> dict:
+    """Log in as the station user, watch `actor` and subscribe to its camera, as `proctor attach
+    --view` does; returns what was seen once three frames and a state saying it is watched came."""
+    k, frames, states = Keys(), [], []
+    tc = TransportConfig(router=endpoint, user="station", password=password_file.read_text().strip())
+    with open_session(tc) as session:
+        session.declare_subscriber(k.frame(actor), lambda s: frames.append(decode("frame", s.payload.to_bytes())))
+        session.declare_subscriber(k.state(actor), lambda s: states.append(decode("state", s.payload.to_bytes())))
+        token = session.liveliness().declare_token(k.watch(actor, "test-viewer"))  # (dropped = undeclared)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            watched = [m for m in list(states) if m["info"].get("watchers")]
+            if len(frames) >= 3 and watched:
+                break
+            time.sleep(0.1)
+        token.undeclare()
+    return {"frames": len(frames), "image_shape": tuple(frames[-1]["image"].shape) if frames else None,
+            "watched_states": len(watched), "step_period": watched[-1]["info"]["step_period"] if watched else None}
