@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.evaluation import read_metrics, write_metrics
+from services.learner.core import LearnerServiceConfig
 
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_FORMAT = 2
@@ -47,9 +48,8 @@ class TrainConfig:
     """the update-to-data ratio"""
     learning_starts: int | None = None
     """random actions and no updates until this many transitions"""
-    weights_every: int = 1
-    """the learner broadcasts weights every this many updates (1: the actor always acts with the
-    newest network, Algorithm 1 of the paper)"""
+    weights_every: int = LearnerServiceConfig.weights_every
+    """the learner broadcasts weights every this many updates (the learner service's default)"""
     checkpoint_every: int = 2_000
     operator_noise: float = 0.0
     operator_delay: int = 0

@@ -36,9 +36,13 @@ class UpConfig:
     actors: int = 2
     task: str = "active_track"
     method: str = "gail_sac"
-    steps: int = 10_000
+    steps: int | None = None
+    """env steps of the run (default: the task's)"""
     seed: int = 0
     budget: int | None = None
+    """intervention budget (default: the task's; 0 for sac)"""
+    sync: bool = False
+    """lock-step mode: actors, supervisor and learner move as proctor train does (docs/protocol.md)"""
     router: str | None = None
     """endpoint for the embedded router; default a free loopback port"""
     prefix: str = "proctor"
@@ -146,13 +150,16 @@ class Service:
 
 def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
     """The ${PROCTOR_*} variables of compose.yaml, from our flags."""
+    from common.tasks import task_spec
+
+    spec = task_spec(cfg.task)
+    steps = spec.steps if cfg.steps is None else cfg.steps
     variables = {
-        "PROCTOR_TASK": cfg.task, "PROCTOR_METHOD": cfg.method, "PROCTOR_STEPS": str(cfg.steps),
+        "PROCTOR_TASK": spec.name, "PROCTOR_METHOD": cfg.method, "PROCTOR_STEPS": str(steps),
+        "PROCTOR_BUDGET": str(spec.budget_for(cfg.method, cfg.budget)), "PROCTOR_SYNC": "1" if cfg.sync else "",
         "PROCTOR_SEED": str(cfg.seed), "PROCTOR_RUN_DIR": str(run_dir), "PROCTOR_PREFIX": cfg.prefix,
         "PROCTOR_CONTROL_PERIOD": str(cfg.control_period), "PROCTOR_FRAMES": "on" if cfg.frames else "off",
     }
-    if cfg.budget is not None:
-        variables["PROCTOR_BUDGET"] = str(cfg.budget)
     return variables
 
 
@@ -215,8 +222,26 @@ def run_up(cfg: UpConfig, echo=print) -> int:
             signal.signal(s, h)
     summary = {n: p.proc.returncode for n, p in procs.items()}
     (run_dir / "exit_codes.json").write_text(json.dumps(summary, indent=2) + "\n")
+    run_summary = write_run_summary(run_dir, complete=code == 0)
     echo(f"[up] done: {json.dumps(summary)}")
+    if run_summary:
+        echo("[up] summary " + json.dumps(run_summary))
     return code
+
+
+def write_run_summary(run_dir: Path, complete: bool) -> dict | None:
+    """<run-dir>/summary.json from the learner's, the supervisor's and the evaluator's files: the same
+    figures as `proctor train` writes (common.evaluation.run_summary); None if the learner left none."""
+    from common.evaluation import read_metrics, run_summary
+
+    learner, supervisor = run_dir / "learner" / "summary.json", run_dir / "supervisor" / "summary.json"
+    if not learner.exists():
+        return None
+    budget = json.loads(supervisor.read_text())["budget"] if supervisor.exists() else {"budget": 0, "demo_steps": 0}
+    out = {**run_summary(json.loads(learner.read_text()), budget, read_metrics(run_dir / "evaluator" / "metrics.jsonl")),
+           "complete": complete, "topology": "up"}
+    (run_dir / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out
 
 
 def _supervise(procs: dict[str, Service], stopping: threading.Event, cfg: UpConfig, echo) -> int:
@@ -266,9 +291,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--actors", type=int, default=2, help="number of actor processes")
     parser.add_argument("--task", choices=("active_track", "gauze_retrieve"), default="active_track")
     parser.add_argument("--method", choices=("sac", "hi_sac", "ia_sac", "gail_sac"), default="gail_sac")
-    parser.add_argument("--steps", type=int, default=10_000, help="total env steps the learner trains for")
+    parser.add_argument("--steps", type=int, help="total env steps the learner trains for (default: the task's)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--budget", type=int, help="oracle intervention steps (default from compose.yaml)")
+    parser.add_argument("--budget", type=int, help="oracle intervention steps (default: the task's; 0 for sac)")
+    parser.add_argument("--sync", action="store_true",
+                        help="lock-step mode: reproduces proctor train transition for transition (with --actors 1)")
     parser.add_argument("--router", help="endpoint of the embedded router (default: a free loopback port)")
     parser.add_argument("--prefix", default="proctor")
     parser.add_argument("--run-dir")
@@ -290,7 +317,7 @@ def config_from_args(args) -> UpConfig:
     cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
                    seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
                    services=args.only, without=args.without, insecure=args.insecure, tls=args.tls,
-                   control_period=args.control_period, frames=args.frames == "on")
+                   control_period=args.control_period, frames=args.frames == "on", sync=args.sync)
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
     if not cfg.control_period >= 0:

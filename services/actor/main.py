@@ -46,6 +46,8 @@ log = logging.getLogger("proctor.actor")
 
 #: seconds between state messages while the actor does not step (waiting for a command, hold)
 STATE_IDLE_PERIOD = 0.1
+#: lock-step mode: seconds of the logical clock per env step (the task's control period, as in proctor train)
+SYNC_PERIOD = 0.05
 #: longest sleep of the main loop (it also polls the weights channel)
 MAX_WAIT = 0.05
 
@@ -82,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-rate", type=float, default=100.0, help="max state messages/s in agent mode (100)")
     parser.add_argument("--flow-control", action="store_true",
                         help="take agent steps only within the learner's flow credit (P/learner/flow)")
+    parser.add_argument("--sync", action="store_true", default=env.get("PROCTOR_SYNC", "") in ("1", "true"),
+                        help="lock-step mode: one state per step, answered by the supervisor, one batch per step, "
+                             "answered by the learner, on a logical clock (reproduces proctor train; env PROCTOR_SYNC)")
     parser.add_argument("--policy-before-weights", action="store_true",
                         help="act with the untrained network until weights arrive (default: random actions)")
 
@@ -107,7 +112,7 @@ def run(args) -> int:
         return 2
     print("[actor] config " + json.dumps({"actor": dataclasses.asdict(cfg),
                                           "transport": {"router": tc.router, "prefix": tc.prefix}}), flush=True)
-    service = ActorService(cfg, tc)
+    service = ActorService(cfg, tc, sync=args.sync)
     with stop_on_signals(service.stop):
         return service.run()
 
@@ -116,8 +121,13 @@ def run(args) -> int:
 class ActorService:
     """The Zenoh shell of one actor; `run()` blocks until stopped or `max_env_steps`, returns 0."""
 
-    def __init__(self, cfg: ActorConfig, tc: TransportConfig):
-        self.cfg, self.tc = cfg, tc
+    def __init__(self, cfg: ActorConfig, tc: TransportConfig, sync: bool = False):
+        if sync:  # lock-step: the answers pace the actor, not flow credit or the wall clock
+            cfg = dataclasses.replace(cfg, flow_control=False, control_period=0.0, step_rate_hz=None)
+        self.cfg, self.tc, self.sync = cfg, tc, sync
+        self._syncs: dict[str, dict] = {}  # role -> the newest sync message (lock-step mode)
+        self._early_cmds: list[dict] = []  # lock-step mode: commands whose control has not arrived yet
+        self._clock = time.monotonic  # lock-step mode: the logical clock
         self.keys = Keys(tc.prefix)
         self.core: ActorCore | None = None
         self.summary: dict = {}
@@ -156,6 +166,8 @@ class ActorService:
         with session:
             session.declare_subscriber(k.control(me), lambda s: self._inbox.put(("control", s.payload.to_bytes())))
             session.declare_subscriber(k.cmd(me), lambda s: self._inbox.put(("cmd", s.payload.to_bytes())))
+            if self.sync:
+                session.declare_subscriber(k.sync(me), lambda s: self._inbox.put(("sync", s.payload.to_bytes())))
             weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
             if cfg.flow_control:
                 session.declare_subscriber(k.flow, lambda s: self._inbox.put(("flow", s.payload.to_bytes())))
@@ -163,9 +175,9 @@ class ActorService:
                 "transitions": session.declare_publisher(
                     k.transitions(me), congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.DATA),
-                "state": session.declare_publisher(
-                    k.state(me), congestion_control=zenoh.CongestionControl.DROP,
-                    priority=zenoh.Priority.INTERACTIVE_HIGH, express=True),
+                "state": session.declare_publisher(  # lock-step: a lost state would wait forever
+                    k.state(me), congestion_control=zenoh.CongestionControl.BLOCK if self.sync
+                    else zenoh.CongestionControl.DROP, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True),
             }
             session.liveliness().declare_subscriber(k.watch(me), self._on_watch_token, history=True)
             if cfg.publish_frames:
@@ -178,7 +190,7 @@ class ActorService:
             fetcher.start()
             self.ready.set()
             try:
-                self._loop(core, weights_sub, pubs)
+                (self._sync_loop if self.sync else self._loop)(core, weights_sub, pubs)
             finally:
                 self._stop.set()
                 now = time.monotonic()
@@ -222,6 +234,47 @@ class ActorService:
             if not stepped:
                 self._wait(core, self._idle_time(core, now, last_state))
 
+    def _sync_loop(self, core: ActorCore, weights_sub, pubs) -> None:
+        """Lock-step mode (docs/protocol.md): the serial topology's order, enforced by waiting."""
+        period = SYNC_PERIOD
+        self._clock = lambda: core.env_steps * period
+        # nothing may be lost in lock-step: start once the supervisor (state) and the learner
+        # (transitions) subscribe, or a first message would go to nobody and the run would wait forever
+        while not self._stop.is_set() and not all(p.matching_status.matching for p in
+                                                  (pubs["state"], pubs["transitions"])):
+            self._wait(core, MAX_WAIT)
+        while not self._stop.is_set() and not core.finished:
+            now = self._clock()
+            state = core.state_message(now)
+            pubs["state"].put(encode("state", state))
+            if not self._await_sync(core, weights_sub, "supervisor", state["seq"], lambda a: core.epoch >= a["epoch"]
+                                    and (a["cmd_seq"] < 0 or (core.last_seq is not None and core.last_seq >= a["cmd_seq"]))):
+                return
+            while not core.tick(now):  # e.g. a person's station holds the lease and has not answered yet
+                if self._stop.is_set():
+                    return
+                self._wait(core, MAX_WAIT)
+                self._poll_weights(core, weights_sub)
+            batches = core.drain(now, force=True)
+            for msg in batches:
+                pubs["transitions"].put(encode("transitions", msg))
+            last = batches[-1]["seq"]
+            if not self._await_sync(core, weights_sub, "learner", last,
+                                    lambda a: core.policy_version >= a["weights_version"]):
+                return
+            if "frame" in pubs and core.frame_due(time.monotonic()):
+                pubs["frame"].put(encode("frame", core.frame_message(time.monotonic())))
+
+    def _await_sync(self, core: ActorCore, weights_sub, role: str, seq: int, ready) -> bool:
+        """Handle inputs until `role`'s sync names `seq` and `ready(sync)` holds; False if stopped."""
+        while not self._stop.is_set():
+            self._poll_weights(core, weights_sub)
+            answer = self._syncs.get(role)
+            if answer is not None and answer["seq"] >= seq and ready(answer):
+                return True
+            self._wait(core, MAX_WAIT)
+        return False
+
     def _idle_time(self, core: ActorCore, now: float, last_state: float) -> float:
         """Seconds the loop may sleep: until the next step slot, watchdog, batch, frame or state is due."""
         waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
@@ -256,12 +309,17 @@ class ActorService:
             self._handle(core, *item)
 
     def _handle(self, core: ActorCore, kind: str, payload: bytes) -> None:
-        now = time.monotonic()
+        now = self._clock()
         if kind == "control":
             try:
                 core.on_control(decode("control", payload), now)
             except ProtocolError as exc:
                 core.rejects.reject("malformed_control", str(exc))
+            if self._early_cmds:  # lock-step: commands that overtook this control
+                due = [m for m in self._early_cmds if int(m["epoch"]) <= core.epoch]
+                self._early_cmds = [m for m in self._early_cmds if int(m["epoch"]) > core.epoch]
+                for m in due:
+                    core.on_cmd(m, now)
         elif kind == "cmd":
             try:
                 msg = decode("cmd", payload)
@@ -269,12 +327,23 @@ class ActorService:
                 reason = "bad_action" if str(exc).startswith("cmd.action") else "malformed_cmd"
                 core.rejects.reject(reason, str(exc))
                 return
+            if self.sync and msg["actor"] == self.cfg.actor_id and int(msg["epoch"]) > core.epoch:
+                self._early_cmds.append(msg)  # lock-step: its control is on its way (another key may overtake)
+                return
             core.on_cmd(msg, now)
         elif kind == "flow":
             try:
                 core.on_flow(decode("flow", payload), now)
             except ProtocolError as exc:
                 core.rejects.reject("malformed_flow", str(exc))
+        elif kind == "sync":
+            try:
+                msg = decode("sync", payload)
+            except ProtocolError as exc:
+                core.rejects.reject("malformed_sync", str(exc))
+                return
+            if msg["actor"] == self.cfg.actor_id:
+                self._syncs[msg["role"]] = msg
         elif kind == "weights":  # a reply of the start-up query
             self._load_weights(core, payload)
         elif kind == "watch":

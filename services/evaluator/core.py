@@ -50,8 +50,8 @@ class EvaluatorConfig:
     plot: bool = True
     """redraw learning_curve.png after every evaluation (`proctor train` draws it once at the end)"""
     every_env_steps: int | None = None
-    """evaluate only versions that reach the next multiple of this many trained env steps (the
-    paper's schedule: every 100 / 1,000 steps); None: every newer version"""
+    """evaluate only versions that reach the next multiple of this many trained env steps; default
+    the task's (the paper's schedule: every 100 / 1,000 steps); 0: every newer version"""
     until_env_steps: int | None = None
     """exit once a version trained on at least this many env steps is evaluated (None: run until stopped)"""
     run_dir: str | None = None
@@ -68,6 +68,8 @@ class EvaluatorConfig:
             cfg.episodes = spec.eval_episodes
         if cfg.episode_steps is None:
             cfg.episode_steps = spec.eval_episode_steps or 0
+        if cfg.every_env_steps is None:
+            cfg.every_env_steps = spec.eval_every
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / f"up-{cfg.task}" / "evaluator")
         problems = []
@@ -75,8 +77,8 @@ class EvaluatorConfig:
             problems.append(f"episodes must be >= 1, got {cfg.episodes}")
         if cfg.episode_steps < 0:
             problems.append(f"episode_steps must be >= 0, got {cfg.episode_steps}")
-        if cfg.every_env_steps is not None and cfg.every_env_steps < 1:
-            problems.append(f"every_env_steps must be >= 1 or None, got {cfg.every_env_steps}")
+        if cfg.every_env_steps < 0:
+            problems.append(f"every_env_steps must be >= 0, got {cfg.every_env_steps}")
         if not (cfg.min_interval >= 0 and math.isfinite(cfg.min_interval)):
             problems.append(f"min_interval must be >= 0, got {cfg.min_interval}")
         if problems:
@@ -144,7 +146,7 @@ class EvaluatorCore:
     def next_boundary(self) -> int:
         """The fewest trained env steps a version needs to be evaluated (`every_env_steps`)."""
         every = self.config.every_env_steps
-        if every is None:
+        if not every:
             return 0
         done = max((int(r["env_steps"]) for r in self.rows), default=0)
         return (done // every + 1) * every

@@ -64,8 +64,9 @@ class LearnerServiceConfig:
     """total env steps (all actors) after which the learner finishes; default the task's (10,000 / 40,000)"""
     utd: float = 1.0
     """update-to-data ratio: gradient updates per ingested transition (from learning_starts on)"""
-    weights_every: int = 50
-    """broadcast weights every this many updates (and once when training starts)"""
+    weights_every: int = 1
+    """broadcast weights every this many updates (and once when training starts); 1: actors always
+    act with the newest network, as in Algorithm 1 of the paper and in `proctor train`"""
     checkpoint_every: float = 60.0
     """seconds between checkpoints (one is also written at exit)"""
     learning_starts: int | None = None

@@ -32,6 +32,10 @@ TASKS = ("active_track", "gauze_retrieve")
 FLOW_PERIOD = 0.02
 
 
+def _flag(text: str) -> bool:
+    return text.strip().lower() in ("1", "true", "yes", "on")
+
+
 def _env(name: str, default=None, cast=str):
     value = os.environ.get(name)
     return default if value in (None, "") else cast(value)
@@ -44,7 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=_env("PROCTOR_STEPS", None, int),
                         help="total env steps after which the learner finishes (default 10,000 / 40,000)")
     parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per ingested transition")
-    parser.add_argument("--weights-every", type=int, default=50, help="broadcast weights every N updates")
+    parser.add_argument("--weights-every", type=int, default=LearnerServiceConfig.weights_every,
+                        help=f"broadcast weights every N updates ({LearnerServiceConfig.weights_every})")
+    parser.add_argument("--sync", action="store_true", default=_env("PROCTOR_SYNC", False, _flag),
+                        help="lock-step mode: answer every batch with a sync message once ingested and trained on "
+                             "(env PROCTOR_SYNC)")
     parser.add_argument("--checkpoint-every", type=float, default=60.0, help="seconds between checkpoints")
     parser.add_argument("--stats-every", type=float, default=1.0, help="seconds between learner_stats messages")
     parser.add_argument("--learning-starts", type=int, help="transitions before training (default 500 / 1,000)")
@@ -147,8 +155,8 @@ def run(args, stop: threading.Event | None = None) -> int:
             if payload is not None:
                 query.reply(K.weights, payload)
 
-    def broadcast() -> None:
-        payload = encode("weights", service.weights_message())
+    def broadcast(msg: dict | None = None) -> None:
+        payload = encode("weights", msg if msg is not None else service.weights_message())
         latest_weights[0] = payload
         weights_pub.put(payload)
         log.info("weights v%d (trained on %d of %d env steps, %d bytes)", service.learner.policy_version,
@@ -176,6 +184,21 @@ def run(args, stop: threading.Event | None = None) -> int:
                 flow_pub.put(encode("flow", msg))
                 last_flow[0], last_flow[1] = key, now
 
+        sync_pubs: dict = {}
+
+        def learn_in_lock_step(msg: dict) -> None:  # --sync: the serial topology's learner step, then say so
+            for weights in service.learn(msg, time.monotonic()):
+                broadcast(weights)
+            actor = msg["actor"]
+            pub = sync_pubs.get(actor)
+            if pub is None:
+                pub = sync_pubs[actor] = session.declare_publisher(
+                    K.sync(actor), congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
+            pub.put(encode("sync", {"actor": actor, "role": "learner", "seq": int(msg["seq"]), "epoch": -1,
+                                    "cmd_seq": -1, "weights_version": int(service.last_weights_version),
+                                    "sent": time.time()}))
+
         queryable = session.declare_queryable(K.weights, on_query)
         sub = session.declare_subscriber(K.transitions("*"), on_sample)
         token = session.liveliness().declare_token(K.alive("learner", cfg.id))  # last: alive means listening
@@ -188,7 +211,10 @@ def run(args, stop: threading.Event | None = None) -> int:
             while not stop.is_set():
                 wake.clear()
                 for _ in range(len(inbox)):
-                    service.on_transitions(inbox.popleft())
+                    if args.sync:
+                        learn_in_lock_step(inbox.popleft())
+                    else:
+                        service.on_transitions(inbox.popleft())
                 owed = service.updates_due()
                 if service.train(time.monotonic(), args.update_chunk):
                     broadcast()  # a weights boundary, or training has started (actors leave random actions)
@@ -219,6 +245,7 @@ def run(args, stop: threading.Event | None = None) -> int:
             queryable.undeclare()
             token.undeclare()
             restore_signals()
+    (run_dir / "summary.json").write_text(json.dumps(service.summary_fields(), indent=2) + "\n")
     print("[learner] stats " + json.dumps(service.stats()), flush=True)
     return 0
 

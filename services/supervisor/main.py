@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -65,6 +66,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="directory of the durable state (supervisor-state.jsonl, interventions.jsonl) "
                                           "and config.json; restored from there on start")
     parser.add_argument("--rate", type=float, default=200.0, help="main loop rate (Hz)")
+    parser.add_argument("--seed", type=int, default=int(os.environ.get("PROCTOR_SEED") or 0),
+                        help="the oracle's operator seed (env PROCTOR_SEED; 0)")
+    parser.add_argument("--sync", action="store_true", default=os.environ.get("PROCTOR_SYNC", "") in ("1", "true"),
+                        help="lock-step mode: answer every state in order on the logical clock, then a sync "
+                             "message naming it (env PROCTOR_SYNC)")
+    parser.add_argument("--period", type=float, default=0.05,
+                        help="lock-step mode: the logical clock's seconds per env step (the control period, 0.05)")
     return parser
 
 
@@ -85,8 +93,10 @@ class SupervisorService:
     """The shell: one session, the core, the oracle, the main loop. `run(stop)` blocks until `stop`."""
 
     def __init__(self, cfg: SupervisorConfig, tc: TransportConfig, task: str = "active_track",
-                 oracle: bool = True, ident: str = "main", rate: float = 200.0):
+                 oracle: bool = True, ident: str = "main", rate: float = 200.0, seed: int | None = None,
+                 sync: bool = False, period: float = 0.05):
         self.cfg, self.tc, self.task, self.ident = cfg, tc, task, ident
+        self.sync, self.period_logical = sync, period
         self.period = 1.0 / max(rate, 1.0)
         self.keys = Keys(tc.prefix)
         self.sup = Supervisor(cfg)
@@ -97,7 +107,7 @@ class SupervisorService:
         if oracle:
             from services.supervisor.oracle import SafetyOracle
 
-            self.oracle = SafetyOracle(task, self.sup.schedule)
+            self.oracle = SafetyOracle(task, self.sup.schedule, seed=seed)
         self._wake = threading.Event()
         self._queries: deque = deque()  # (kind, query, request)
         self._heartbeats: deque = deque(maxlen=MAX_QUEUED_STATES)
@@ -152,6 +162,7 @@ class SupervisorService:
             self._session = session
             self._controls: dict = {}
             self._cmds: dict = {}
+            self._syncs: dict = {}
             entities = [
                 session.declare_queryable(K.takeover, lambda q: self._on_query("takeover", q)),
                 session.declare_queryable(K.release, lambda q: self._on_query("release", q)),
@@ -185,12 +196,15 @@ class SupervisorService:
                 token.undeclare()
                 for e in entities:
                     e.undeclare()
-                for pub in (*self._controls.values(), *self._cmds.values(), self._leases_pub, self._events_pub):
+                for pub in (*self._controls.values(), *self._cmds.values(), *self._syncs.values(),
+                            self._leases_pub, self._events_pub):
                     pub.undeclare()
         self.sup.close()
         return self.stats()
 
     def _tick(self, now: float) -> None:
+        if self.sync:
+            return self._tick_in_lock_step(now)
         sup = self.sup
         controls = []
         while self._states:
@@ -225,6 +239,46 @@ class SupervisorService:
         for ev in sup.pop_events():
             self._events_pub.put(encode("intervention", ev))
             self.published["intervention"] += 1
+
+    def _tick_in_lock_step(self, now: float) -> None:
+        """--sync: every state in arrival order gets the serial topology's answer (`answer_state`) on
+        the logical clock (env steps x period), then a `sync` naming it; stations are still served."""
+        from services.supervisor.node import answer_state
+
+        sup = self.sup
+        while self._heartbeats:
+            sup.heartbeat(self._heartbeats.popleft(), now)
+        while self._queries:
+            kind, query, req = self._queries.popleft()
+            with query:
+                controls = []
+                reply = self._serve(kind, req, self._logical_now(), controls)
+                self._publish_controls(controls)
+                query.reply(query.key_expr, encode("lease_reply", reply))
+        while self._states:
+            state = self._states.popleft()
+            answer = answer_state(sup, self.oracle, state, state["env_steps"] * self.period_logical)
+            if state["actor"] in sup.actors:
+                self.latest[state["actor"]] = state
+            self._publish_controls(answer.controls)
+            for m in answer.cmds:
+                self._cmd_pub(m["actor"]).put(encode("cmd", m))
+                self.published["cmd"] += 1
+            for ev in answer.events:
+                self._events_pub.put(encode("intervention", ev))
+                self.published["intervention"] += 1
+            self._sync_pub(state["actor"]).put(encode("sync", answer.sync_message(
+                state, sup.epoch(state["actor"]), time.time())))
+
+    def _logical_now(self) -> float:
+        return max((s["env_steps"] for s in self.latest.values()), default=0) * self.period_logical
+
+    def _sync_pub(self, actor: str):
+        pub = self._syncs.get(actor)
+        if pub is None:
+            pub = self._syncs[actor] = self._session.declare_publisher(
+                self.keys.sync(actor), priority=self._zenoh.Priority.INTERACTIVE_HIGH, **self._block)
+        return pub
 
     def _serve(self, kind: str, req: dict, now: float, controls: list) -> dict:
         sup = self.sup
@@ -287,11 +341,14 @@ def run(args) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
-        service = SupervisorService(cfg, tc, task=args.task, oracle=args.oracle, ident=args.id, rate=args.rate)
+        service = SupervisorService(cfg, tc, task=args.task, oracle=args.oracle, ident=args.id, rate=args.rate,
+                                    seed=args.seed, sync=args.sync, period=args.period)
         stats = service.run(stop)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    if cfg.run_dir:  # what the run's summary.json takes from the supervisor
+        (Path(cfg.run_dir) / "summary.json").write_text(json.dumps({"budget": stats["budget"]}, indent=2) + "\n")
     print(json.dumps({"role": "supervisor", "id": args.id, "exit": stats}), flush=True)
     return 0
 
