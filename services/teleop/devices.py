@@ -34,8 +34,10 @@ joystick or a keyboard plug in the same way:
   which takes a fresh lease. Devices without `engaged` (scripted, absent) count as always engaged.
 - `close()` releases hardware (default: nothing).
 
-Add a device by subclassing `Device` and registering a factory in `DEVICES`; `proctor attach
---device NAME` builds it with `make_device(NAME, task, **options)`.
+Add a device by subclassing `Device` and registering a factory in `DEVICES`
+(services/teleop/registry.py); `proctor attach --device NAME` builds it with
+`make_device(NAME, task, **options)` from that module. This module imports no device module, so the
+device modules (joystick, keyboard, mtm, human) can import `Device` from it without a cycle.
 """
 from __future__ import annotations
 
@@ -96,41 +98,3 @@ class AbsentDevice(Device):
 
     def read(self, state: dict) -> None:
         return None
-
-
-def _scripted(task: str, noise: float = 0.0, delay: int = 0, seed: int | None = None, **_) -> Device:
-    return ScriptedDevice(task, OperatorQuality(noise, delay), seed)
-
-
-def _joystick(task: str, **options) -> Device:
-    from services.teleop.joystick import make_joystick  # lazy: joystick.py imports this module
-
-    return make_joystick(task, **options)
-
-
-def _keyboard(task: str, **options) -> Device:
-    from services.teleop.keyboard import make_keyboard
-
-    return make_keyboard(task, **options)
-
-
-#: name -> factory(task, **options); options: noise, delay, seed, js_path, js_config (devices ignore
-#: what they do not use)
-DEVICES = {"scripted": _scripted, "absent": AbsentDevice, "joystick": _joystick, "keyboard": _keyboard}
-
-
-def _mtm(task: str, **options) -> Device:
-    from services.teleop.mtm import make_mtm_device  # lazy: mtm.py imports this module; options mtm_*
-
-    return make_mtm_device(task, **options)
-
-
-DEVICES["mtm"] = _mtm
-
-
-def make_device(name: str, task: str, **options) -> Device:
-    try:
-        factory = DEVICES[name]
-    except KeyError:
-        raise ValueError(f"unknown device {name!r}; choose from {sorted(DEVICES)}") from None
-    return factory(task, **options)

@@ -44,7 +44,7 @@ import time
 
 from common.protocol import Keys, ProtocolError, decode, encode
 from common.transport import TransportConfig, open_session, stop_on_signals
-from services.teleop.devices import DEVICES, make_device
+from services.teleop.registry import DEVICES, make_device
 from services.teleop.station import StationCore
 from services.teleop.view import DEFAULT_RATE, VIEWS, StationView, make_renderer
 

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from services.teleop.devices import make_device
+from services.teleop.registry import make_device
 from services.teleop.joystick import (JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, AxisMap, ButtonMap,
                                       JoystickConfig, JoystickDevice, JoystickMapper, Xbox, normalise)
 

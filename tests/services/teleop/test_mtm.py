@@ -14,7 +14,7 @@ rosbags_typesys = pytest.importorskip("rosbags.typesys")
 
 from common.transport import TransportConfig, open_session  # noqa: E402
 from services.teleop import mtm  # noqa: E402
-from services.teleop.devices import make_device  # noqa: E402
+from services.teleop.registry import make_device  # noqa: E402
 from services.teleop.mtm import MTMDevice, MTMMapper, ros_key  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)

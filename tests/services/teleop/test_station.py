@@ -12,7 +12,8 @@ from common.operators import OperatorQuality
 from common.protocol import Keys, decode, encode
 from common.transport import TransportConfig
 from services.teleop import main as teleop_main
-from services.teleop.devices import Device, ScriptedDevice, make_device
+from services.teleop.devices import Device, ScriptedDevice
+from services.teleop.registry import make_device
 from services.teleop.main import EXIT_LOST, EXIT_OK, EXIT_REFUSED, Station
 from services.teleop.station import StationCore
 
