@@ -172,12 +172,13 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
     # supervisor -> actor: who controls it
     "control": {
         "actor": (_STR, True), "mode": (_STR, True), "station": (_STR, True), "epoch": (_INT, True),
-        "sent": (_FLOAT, True), "reason": (_STR, False),
+        "sent": (_FLOAT, True), "reason": (_STR, False), "help": (_BOOL, False),
+        "demo": (_BOOL, False),
     },
     # station -> actor: one human action
     "cmd": {
         "actor": (_STR, True), "station": (_STR, True), "epoch": (_INT, True), "seq": (_INT, True),
-        "sent": (_FLOAT, True), "action": (_arr("f", 1), True),
+        "sent": (_FLOAT, True), "action": (_arr("f", 1), True), "env_step": (_INT, False),
     },
     # station/oracle -> supervisor (query payloads) and replies
     "takeover": {"actor": (_STR, True), "station": (_STR, True), "kind": (_STR, True), "sent": (_FLOAT, True)},

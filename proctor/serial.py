@@ -81,6 +81,7 @@ class SerialRun:
 
             self.oracle = SafetyOracle(spec.name, self.supervisor.schedule, trigger=spec.make_trigger(),
                                        quality=OperatorQuality(cfg.operator_noise, cfg.operator_delay), seed=cfg.seed)
+            self.supervisor.oracle_enabled = True
         self.learner = LearnerService(
             LearnerServiceConfig(task=spec.name, method=cfg.method, seed=cfg.seed, steps=cfg.steps, utd=cfg.utd,
                                  weights_every=cfg.weights_every, learning_starts=cfg.learning_starts,
@@ -134,6 +135,7 @@ class SerialRun:
         self.now = actor.env_steps * self.cfg.period
         self.bus.publish(self.keys.state(ACTOR_ID), "state", actor.state_message(self.now))
         self.bus.deliver()
+        actor.on_answer()  # the supervisor has answered this state (granted, commanded or let it be)
 
     def act(self) -> dict | None:
         """Steps 3-5: the actor steps, the learner trains, the evaluator evaluates when due."""

@@ -170,6 +170,17 @@ class ActorCore:
         self.seed = actor_seed(cfg.seed, cfg.actor_id)
         self.rng = np.random.default_rng(self.seed)
 
+        # the safety check (docs/architecture.md, "One loop"): the task's one trigger on every step
+        from common.tasks import task_spec
+
+        self.trigger = task_spec(self.task).make_trigger()
+        self.help_open = False
+        """the supervisor would take over if asked (the `help` flag of its latest control)"""
+        self.demo_open = False
+        """the supervisor wants to demonstrate episodes from their first step (its `demo` flag)"""
+        self.answered_step: int | None = None
+        """the env step (observation) whose help request the supervisor has answered"""
+
         self.policy = None
         self.policy_version = -1
         self.weights_run = None  # the learner incarnation of the loaded weights
@@ -255,6 +266,11 @@ class ActorCore:
             self.rejects.reject("wrong_actor", f"control for {msg['actor']!r}")
             return False
         epoch, mode, station = int(msg["epoch"]), msg["mode"], msg["station"]
+        if epoch >= self.epoch:
+            if msg.get("help") is not None:
+                self.help_open = bool(msg["help"])
+            if msg.get("demo") is not None:
+                self.demo_open = bool(msg["demo"])
         if epoch < self.epoch:
             self.rejects.reject("stale_control", f"control epoch {epoch} < {self.epoch}")
             return False
@@ -304,6 +320,9 @@ class ActorCore:
             return False
         if self.last_seq is not None and seq <= self.last_seq:
             self.rejects.reject("old_seq", f"cmd seq {seq} <= {self.last_seq}")
+            return False
+        if msg.get("env_step") is not None and int(msg["env_step"]) != self.env_steps:
+            self.rejects.reject("stale_state", f"cmd answers env step {msg['env_step']}, the actor is at {self.env_steps}")
             return False
         action = self._check_action(msg["action"])
         if action is None:
@@ -425,6 +444,9 @@ class ActorCore:
             action, human = self.pending_action, True
             self.pending_action = None
         else:
+            if self.waiting_for_help:
+                self.stats["help_waits"] += 1
+                return False  # the trigger fired: hold until the supervisor grants or refuses
             if not self.flow_allows(now):
                 self.stats["flow_waits"] += 1
                 return False
@@ -433,6 +455,24 @@ class ActorCore:
         self._schedule_next_step(now)
         self.flow_used += 1
         return True
+
+    @property
+    def needs_help(self) -> bool:
+        """The safety check on the current observation: the task's trigger."""
+        return bool(self.trigger.needs_help(self.obs, self.step))
+
+    @property
+    def waiting_for_help(self) -> bool:
+        """In agent mode, unanswered on this observation: the trigger fired while the supervisor's
+        help is open, or an episode starts while its demonstration is open."""
+        if self.control_mode != "agent" or self.answered_step == self.env_steps:
+            return False
+        return (self.help_open and self.needs_help) or (self.demo_open and self.step == 0)
+
+    def on_answer(self, env_step: int | None = None) -> None:
+        """The supervisor answered the state of `env_step` (default: the current one): granted (its
+        control says so) or refused; either way the actor may go on from this observation."""
+        self.answered_step = self.env_steps if env_step is None else int(env_step)
 
     def _schedule_next_step(self, now: float) -> None:
         """The next slot: on the grid if this step was at most half a period late, else one period on."""
@@ -527,6 +567,7 @@ class ActorCore:
             "last_cmd_seq": -1 if self.last_seq is None else self.last_seq,
             "step_period": self.step_period,
             "watchers": len(self.watchers),
+            "help": self.control_mode == "agent" and self.needs_help,
         })
         msg = {
             "actor": self.cfg.actor_id, "seq": self.state_seq, "sent": self._wall(), "task": self.task,

@@ -127,6 +127,7 @@ class ActorService:
         self.cfg, self.tc, self.sync = cfg, tc, sync
         self._syncs: dict[str, dict] = {}  # role -> the newest sync message (lock-step mode)
         self._early_cmds: list[dict] = []  # lock-step mode: commands whose control has not arrived yet
+        self._asked: tuple[int, int] | None = None  # (env step, state seq) of the latest help request
         self._clock = time.monotonic  # lock-step mode: the logical clock
         self.keys = Keys(tc.prefix)
         self.core: ActorCore | None = None
@@ -166,8 +167,8 @@ class ActorService:
         with session:
             session.declare_subscriber(k.control(me), lambda s: self._inbox.put(("control", s.payload.to_bytes())))
             session.declare_subscriber(k.cmd(me), lambda s: self._inbox.put(("cmd", s.payload.to_bytes())))
-            if self.sync:
-                session.declare_subscriber(k.sync(me), lambda s: self._inbox.put(("sync", s.payload.to_bytes())))
+            # the supervisor's answers: to every state in lock-step mode, to help requests otherwise
+            session.declare_subscriber(k.sync(me), lambda s: self._inbox.put(("sync", s.payload.to_bytes())))
             weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
             if cfg.flow_control:
                 session.declare_subscriber(k.flow, lambda s: self._inbox.put(("flow", s.payload.to_bytes())))
@@ -220,15 +221,20 @@ class ActorService:
             if core.finished:
                 break
             now = time.monotonic()
-            stepped = core.tick(now)  # False before the next step slot (core.step_wait)
+            self._take_help_answer(core)
+            stepped = core.tick(now)  # False before the next step slot, or while asking for help
             for msg in core.drain(now):
                 pubs["transitions"].put(encode("transitions", msg))
             key = (core.mode, core.epoch, core.station)
             human_step = stepped and core.last_human
-            if (key != last_key or human_step or (stepped and now - last_state >= state_period)
+            asking = core.waiting_for_help and (self._asked is None or self._asked[0] != core.env_steps)
+            if (key != last_key or human_step or asking or (stepped and now - last_state >= state_period)
                     or now - last_state >= STATE_IDLE_PERIOD):
-                pubs["state"].put(encode("state", core.state_message(now)))
+                state = core.state_message(now)
+                pubs["state"].put(encode("state", state))
                 last_state, last_key = now, (core.mode, core.epoch, core.station)
+                if asking:  # a help request (idle states repeat it until an answer comes)
+                    self._asked = (core.env_steps, state["seq"])
             if "frame" in pubs and core.frame_due(now):
                 pubs["frame"].put(encode("frame", core.frame_message(now)))
             if not stepped:
@@ -250,6 +256,7 @@ class ActorService:
             if not self._await_sync(core, weights_sub, "supervisor", state["seq"], lambda a: core.epoch >= a["epoch"]
                                     and (a["cmd_seq"] < 0 or (core.last_seq is not None and core.last_seq >= a["cmd_seq"]))):
                 return
+            core.on_answer(state["env_steps"])
             while not core.tick(now):  # e.g. a person's station holds the lease and has not answered yet
                 if self._stop.is_set():
                     return
@@ -274,6 +281,18 @@ class ActorService:
                 return True
             self._wait(core, MAX_WAIT)
         return False
+
+    def _take_help_answer(self, core: ActorCore) -> None:
+        """The supervisor answered our help request (a `sync` naming its state or a later one): go on
+        from this observation, under the oracle if it took over (its control and command), else as
+        the agent. Until then the actor holds: it never steps on unwatched."""
+        answer = self._syncs.get("supervisor")
+        if self._asked is None or answer is None or not core.waiting_for_help:
+            return
+        step, seq = self._asked
+        if (step == core.env_steps and answer["seq"] >= seq and core.epoch >= answer["epoch"]
+                and (answer["cmd_seq"] < 0 or (core.last_seq is not None and core.last_seq >= answer["cmd_seq"]))):
+            core.on_answer(step)
 
     def _idle_time(self, core: ActorCore, now: float, last_state: float) -> float:
         """Seconds the loop may sleep: until the next step slot, watchdog, batch, frame or state is due."""

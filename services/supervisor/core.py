@@ -268,6 +268,8 @@ class Supervisor:
         self.rejects = RejectCounter("supervisor")
         self.used = 0
         """intervention steps spent (humans and oracle)"""
+        self.oracle_enabled = False
+        """set by whoever runs the safety oracle beside this core: controls then invite actors to ask"""
         self.used_by_kind = {k: 0 for k in LEASE_KINDS}
         self.stale_heartbeats = 0
         self.events: list[dict] = []
@@ -689,8 +691,16 @@ class Supervisor:
 
     def _control(self, rec: ActorRecord) -> dict:
         station = rec.lease.station if rec.lease else NO_STATION
+        help_open, demo_open = self.help_flags()
         return {"actor": rec.actor, "mode": rec.mode, "station": station, "epoch": rec.epoch,
-                "sent": self.wall(), "reason": rec.reason}
+                "sent": self.wall(), "reason": rec.reason, "help": help_open, "demo": demo_open}
+
+    def help_flags(self) -> tuple[bool, bool]:
+        """What the controls tell actors: would the oracle take over now if asked (`help`), and does
+        the initial demonstration still want episodes (`demo`)? Both False without an oracle."""
+        if not self.oracle_enabled:
+            return False, False
+        return self.oracle_allowed(), self.demo_open()
 
     def _event(self, lease: Lease, event: str) -> None:
         msg = {"actor": lease.actor, "station": lease.station, "kind": lease.kind, "event": event,

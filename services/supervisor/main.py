@@ -108,6 +108,8 @@ class SupervisorService:
             from services.supervisor.oracle import SafetyOracle
 
             self.oracle = SafetyOracle(task, self.sup.schedule, seed=seed)
+            self.sup.oracle_enabled = True
+        self._flags = None  # the help/demo flags of the last controls published
         self._wake = threading.Event()
         self._queries: deque = deque()  # (kind, query, request)
         self._heartbeats: deque = deque(maxlen=MAX_QUEUED_STATES)
@@ -207,11 +209,14 @@ class SupervisorService:
             return self._tick_in_lock_step(now)
         sup = self.sup
         controls = []
+        asking = {}  # actor -> its newest help request (a state whose safety check fired, or an episode start)
         while self._states:
             msg = self._states.popleft()
             controls += sup.on_state(msg, now)
             if msg["actor"] in sup.actors:  # not a refused (unexpected) actor
                 self.latest[msg["actor"]] = msg
+                if self._asks(msg):
+                    asking[msg["actor"]] = msg
         while self._heartbeats:
             sup.heartbeat(self._heartbeats.popleft(), now)
         while self._queries:
@@ -228,13 +233,27 @@ class SupervisorService:
         controls += sup.expire(now)
         cmds = []
         if self.oracle is not None:
+            for state in asking.values():  # decided on the very state that asked, before anything else
+                out = self.oracle.step(state, sup, now)
+                controls += out.controls
+                cmds += out.cmds
             out = self.oracle.poll(self._oracle_states(), sup, now)
             controls += out.controls
-            cmds = out.cmds
+            cmds += out.cmds
+        flags = sup.help_flags()
+        if flags != self._flags:  # the oracle would (not) take over now: tell every actor at once
+            self._flags = flags
+            controls += sup.control_messages(now)
         self._publish_controls(controls)
         for m in cmds:
             self._cmd_pub(m["actor"]).put(encode("cmd", m))
             self.published["cmd"] += 1
+        for state in asking.values():  # then the answer: the actor may go on from that state
+            mine = [m for m in cmds if m["actor"] == state["actor"]]
+            self._sync_pub(state["actor"]).put(encode("sync", {
+                "actor": state["actor"], "role": "supervisor", "seq": int(state["seq"]),
+                "epoch": sup.epoch(state["actor"]), "cmd_seq": int(mine[-1]["seq"]) if mine else -1,
+                "weights_version": -1, "sent": time.time()}))
         sup.checkpoint(now)  # counted steps reach the disk at most `checkpoint_every` s late
         for ev in sup.pop_events():
             self._events_pub.put(encode("intervention", ev))
@@ -269,6 +288,13 @@ class SupervisorService:
                 self.published["intervention"] += 1
             self._sync_pub(state["actor"]).put(encode("sync", answer.sync_message(
                 state, sup.epoch(state["actor"]), time.time())))
+
+    def _asks(self, state: dict) -> bool:
+        """A help request: in agent mode, the actor's safety check fired, or an episode starts while
+        the demonstration is open (the actor then waits for our answer)."""
+        if state["mode"] != "agent" or self.oracle is None:
+            return False
+        return bool(state["info"].get("help")) or (state["step"] == 0 and self.sup.demo_open())
 
     def _logical_now(self) -> float:
         return max((s["env_steps"] for s in self.latest.values()), default=0) * self.period_logical

@@ -54,6 +54,8 @@ class _Track:
     granted_at: float = 0.0
     demo: bool = False
     """the lease is the initial demonstration (whole episode, not budgeted)"""
+    last_env_step: int = -1
+    """the env step of the state the last command was computed on"""
 
 
 @dataclass
@@ -156,7 +158,7 @@ class SafetyOracle:
                 self._release(actor, sup, now, tr, out)
             elif not tr.acked and tr.last_action is not None and now - tr.last_cmd_time >= self.kick:
                 self.resent += 1
-                out.cmds.append(self._cmd(actor, tr, tr.last_action, now))
+                out.cmds.append(self._cmd(actor, tr, tr.last_action, now, tr.last_env_step))
             return out
 
         mine = state["epoch"] == tr.epoch and state["station"] == ORACLE
@@ -168,15 +170,18 @@ class SafetyOracle:
                 or (not tr.demo and self.trigger.resolved(obs, tr.segment_steps)):
             self._release(actor, sup, now, tr, out)
             if state["episode"] != tr.episode and sup.lease(actor) is None:
-                # a new episode: its first state may start the next demonstration episode (or need help)
-                self._maybe_take_over({**state, "mode": "agent"}, sup, now, tr, out)
+                # a new episode: its first state may start the next demonstration episode or need
+                # help; the actor judged it in human mode, so the same trigger judges it here
+                help_now = bool(self.trigger.needs_help(obs, state["step"]))
+                self._maybe_take_over({**state, "mode": "agent", "info": {**state["info"], "help": help_now}},
+                                      sup, now, tr, out)
             return out
         stop = None if tr.demo else self.stop_reason(sup)
         if stop is not None:
             out.controls += sup.end_oracle(actor, now, stop)
             tr.active, tr.last_action = False, None
             return out
-        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
+        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now, state["env_steps"]))
         return out
 
     def _maybe_take_over(self, state, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
@@ -184,9 +189,14 @@ class SafetyOracle:
         if sup.lease(actor) is not None or state["mode"] != "agent":
             return
         obs = np.asarray(state["obs"])
+        # the actor's safety check (its `help` flag, the task's trigger on every step); a state
+        # without the flag (an older actor) is judged here with the same trigger
+        needs = state["info"].get("help")
+        if not isinstance(needs, bool):
+            needs = bool(self.trigger.needs_help(obs, state["step"]))
         if state["step"] == 0 and sup.demo_open():
             kind = "demo"  # the initial demonstration: whole episodes from their first step
-        elif self.allowed(sup) and self.stop_reason(sup) is None and self.trigger.needs_help(obs, state["step"]):
+        elif needs and self.allowed(sup) and self.stop_reason(sup) is None:
             kind = "oracle"
         else:
             return
@@ -201,7 +211,7 @@ class SafetyOracle:
         tr.segment_steps, tr.episode, tr.cmd_seq = 0, state["episode"], 0
         tr.last_heartbeat = tr.granted_at = now
         tr.operator.reset()
-        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now))
+        out.cmds.append(self._cmd(actor, tr, tr.operator.act(obs), now, state["env_steps"]))
 
     def _release(self, actor, sup: Supervisor, now, tr: _Track, out: OracleOutput) -> None:
         reply, controls = sup.release({"actor": actor, "station": ORACLE, "epoch": tr.epoch, "sent": self.wall()}, now)
@@ -209,12 +219,13 @@ class SafetyOracle:
         self.releases += int(reply["granted"])
         tr.active, tr.last_action = False, None
 
-    def _cmd(self, actor: str, tr: _Track, action, now: float) -> dict:
+    def _cmd(self, actor: str, tr: _Track, action, now: float, env_step: int) -> dict:
+        """The command computed on the state of `env_step` (the actor rejects it at any other)."""
         tr.cmd_seq += 1
         tr.last_action = np.asarray(action, dtype=np.float32)
-        tr.last_cmd_time = now
+        tr.last_cmd_time, tr.last_env_step = now, int(env_step)
         return {"actor": actor, "station": ORACLE, "epoch": tr.epoch, "seq": tr.cmd_seq, "sent": self.wall(),
-                "action": tr.last_action}
+                "action": tr.last_action, "env_step": tr.last_env_step}
 
     def _track(self, actor: str) -> _Track:
         tr = self.tracks.get(actor)

@@ -147,7 +147,7 @@ class StationCore:
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
             raise ValueError(f"device action must be a finite 1-D vector, got {a!r:.80}")
         msg = {"actor": self.actor_id, "station": self.station_id, "epoch": self.epoch, "seq": self.seq,
-               "sent": self._wall(), "action": a}
+               "sent": self._wall(), "action": a, "env_step": int(state["env_steps"])}
         self.seq += 1
         self.cmds_sent += 1
         self._commanded_step = (int(state["epoch"]), state["episode"], state["env_steps"])
