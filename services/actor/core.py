@@ -110,6 +110,9 @@ class ActorConfig:
     """episode length override (None: the task's own)"""
     flow_control: bool = False
     """take agent steps only within the learner's flow credit (`flow` messages, docs/protocol.md)"""
+    first_contact_wait: float = 1.0
+    """seconds a trigger state waits for a first word from a supervisor (its control) before the
+    actor concludes that none runs and goes on alone"""
     flow_timeout: float = 2.0
     """with flow control: seconds without a flow message after which agent steps stop"""
 
@@ -178,6 +181,9 @@ class ActorCore:
         """the supervisor would take over if asked (the `help` flag of its latest control)"""
         self.demo_open = False
         """the supervisor wants to demonstrate episodes from their first step (its `demo` flag)"""
+        self.heard_supervisor = False
+        """a control has arrived: a supervisor runs (until then the actor asks at trigger states)"""
+        self._first_tick: float | None = None
         self.answered_step: int | None = None
         """the env step (observation) whose help request the supervisor has answered"""
 
@@ -267,6 +273,7 @@ class ActorCore:
             return False
         epoch, mode, station = int(msg["epoch"]), msg["mode"], msg["station"]
         if epoch >= self.epoch:
+            self.heard_supervisor = True
             if msg.get("help") is not None:
                 self.help_open = bool(msg["help"])
             if msg.get("demo") is not None:
@@ -429,9 +436,11 @@ class ActorCore:
         return self.flow_used < self.flow_credit
 
     def tick(self, now: float) -> bool:
-        """One env step unless on hold, waiting for a command or flow credit, or finished; True if it stepped."""
+        """One env step unless on hold, waiting for a command, help or flow credit, or finished; True if it stepped."""
         if self.finished:
             return False
+        if self._first_tick is None:
+            self._first_tick = now
         self._check_deadline(now)
         mode = self.mode
         if mode == "hold":
@@ -445,8 +454,11 @@ class ActorCore:
             self.pending_action = None
         else:
             if self.waiting_for_help:
-                self.stats["help_waits"] += 1
-                return False  # the trigger fired: hold until the supervisor grants or refuses
+                if self.heard_supervisor or now - self._first_tick < self.cfg.first_contact_wait:
+                    self.stats["help_waits"] += 1
+                    return False  # the trigger fired: hold until the supervisor grants or refuses
+                self.on_answer()  # no supervisor has ever spoken: nobody to ask
+                self.stats["unsupervised_steps"] += 1
             if not self.flow_allows(now):
                 self.stats["flow_waits"] += 1
                 return False
@@ -467,7 +479,8 @@ class ActorCore:
         help is open, or an episode starts while its demonstration is open."""
         if self.control_mode != "agent" or self.answered_step == self.env_steps:
             return False
-        return (self.help_open and self.needs_help) or (self.demo_open and self.step == 0)
+        help_open = self.help_open if self.heard_supervisor else True  # none heard yet: ask anyway
+        return (help_open and self.needs_help) or (self.demo_open and self.step == 0)
 
     def on_answer(self, env_step: int | None = None) -> None:
         """The supervisor answered the state of `env_step` (default: the current one): granted (its

@@ -346,8 +346,9 @@ class ActorService:
                 reason = "bad_action" if str(exc).startswith("cmd.action") else "malformed_cmd"
                 core.rejects.reject(reason, str(exc))
                 return
-            if self.sync and msg["actor"] == self.cfg.actor_id and int(msg["epoch"]) > core.epoch:
-                self._early_cmds.append(msg)  # lock-step: its control is on its way (another key may overtake)
+            if msg["actor"] == self.cfg.actor_id and int(msg["epoch"]) > core.epoch:
+                # its control is on its way (a message on another key may overtake it): keep the newest few
+                self._early_cmds = [*self._early_cmds[-7:], msg]
                 return
             core.on_cmd(msg, now)
         elif kind == "flow":

@@ -544,8 +544,11 @@ class Supervisor:
             self.rejects.reject("unknown_actor", f"state from {actor}")
             return []
         self._count_steps(rec, msg)
+        first = rec.last_state is None
         rec.last_state, rec.last_state_time = msg, now
         controls = []
+        if first and msg["epoch"] <= rec.epoch:
+            controls = [self._control(rec)]  # a new actor hears at once whether it may ask for help
         if msg["epoch"] > rec.epoch:
             if rec.lease is not None:  # cannot happen with one supervisor; be safe
                 controls = self._end(rec, "expired", now, f"actor reports unknown epoch {msg['epoch']}")
