@@ -57,6 +57,11 @@ def cmd_train(args) -> int:
 
 
 def cmd_experiment(args) -> int:
+    if args.name == "up-vs-train":
+        from proctor.up_vs_train import main as up_vs_train
+
+        argv = ["--results", args.results, "--runs", args.runs] + (["--jobs", str(args.jobs)] if args.jobs else [])
+        return up_vs_train(argv + (["--aggregate-only"] if args.aggregate_only else []))
     from proctor.experiments import aggregate, run_experiment
 
     profile = "quick" if args.quick else "full"
@@ -156,7 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
 
     exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")
-    exp.add_argument("name", choices=("active-track", "gauze-retrieve"))
+    exp.add_argument("name", choices=("active-track", "gauze-retrieve", "up-vs-train"),
+                     help="up-vs-train: the ActiveTrack protocol in both topologies (proctor/up_vs_train.py)")
     exp.add_argument("--quick", action="store_true", help="fewer seeds, shorter evaluation (~30 min)")
     exp.add_argument("--jobs", type=int, help="cells run in parallel (default: CPU count)")
     exp.add_argument("--max-minutes", type=float, help="pause every cell (checkpointed) after this long")

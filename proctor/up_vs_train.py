@@ -1,0 +1,154 @@
+"""`proctor experiment up-vs-train`: the same experiment in both topologies, side by side.
+
+Each cell is (topology, method, seed) on ActiveTrack's full protocol (10,000 steps, budget 500,
+evaluation every 100 steps over 5 episodes of 200 steps):
+- `train`: `proctor train` (the serial topology, proctor/serial.py);
+- `up`: `proctor up --actors 2` (asynchronous, the same cores as processes over an embedded Zenoh
+  router; no scripted station, so the only human is the supervisor's oracle, as in `train`).
+
+Finished cells are kept as JSON under `results/up-vs-train/cells/` with the git commit that made
+them; a `train` cell in progress resumes from its checkpoint, an `up` cell is run again whole.
+After each invocation the cells are aggregated into `results/up-vs-train/table.md` and
+`learning_curves.png` (mean ± std over seeds per method and topology).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from common.tasks import METHODS
+
+TASK, STEPS = "active_track", 10_000
+TOPOLOGIES = ("train", "up")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def cell_key(topology: str, method: str, seed: int) -> str:
+    return f"{topology}-{method}-s{seed}"
+
+
+def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS) -> str:
+    """Run one cell to the end and store its summary and metrics rows; returns its key."""
+    from common.evaluation import read_metrics
+
+    key = cell_key(topology, method, seed)
+    run_dir = Path(runs) / "up-vs-train" / key
+    t0 = time.time()
+    if topology == "train":
+        from proctor.train import TrainConfig, run_training
+
+        out = run_training(TrainConfig(task=TASK, method=method, seed=seed, steps=steps, run_dir=str(run_dir)),
+                           log=lambda msg: print(f"[{key}] {msg}", flush=True))
+        rows = out.pop("rows")
+        summary = out
+    else:
+        if run_dir.exists():  # an interrupted up cell: start it again
+            import shutil
+
+            shutil.rmtree(run_dir)
+        argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", "2", "--insecure", "--without", "station",
+                "--task", TASK, "--method", method, "--seed", str(seed), "--steps", str(steps),
+                "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml")]
+        log = (Path(runs) / "up-vs-train" / f"{key}.log")
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("w") as f:
+            code = subprocess.call(argv, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+        if code != 0:
+            raise RuntimeError(f"{key}: proctor up exited with {code} (log {log})")
+        summary = json.loads((run_dir / "summary.json").read_text())
+        rows = read_metrics(run_dir / "evaluator" / "metrics.jsonl")
+    record = {"cell": {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps},
+              "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": git_commit(),
+              "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    path = Path(results) / "up-vs-train" / "cells" / f"{key}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record) + "\n")
+    os.replace(tmp, path)
+    return key
+
+
+def aggregate(results: str = "results") -> dict:
+    """The table (final return mean ± std per method and topology, seeds, human steps) and the plot."""
+    out_dir = Path(results) / "up-vs-train"
+    records = [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["cell"]["method"], r["cell"]["topology"]), []).append(r)
+    lines = ["| method | topology | seeds | final return (mean ± std) | per seed | human steps | last human step | commits |",
+             "|---|---|---|---|---|---|---|---|"]
+    table = {}
+    for method in METHODS:
+        for topology in TOPOLOGIES:
+            recs = sorted(groups.get((method, topology), []), key=lambda r: r["cell"]["seed"])
+            if not recs:
+                continue
+            finals = [r["rows"][-1]["return_mean"] if r["rows"] else float("nan") for r in recs]
+            human = [r["summary"].get("human_steps") for r in recs]
+            last = [r["summary"].get("last_human_env_step") for r in recs]
+            commits = sorted({r["commit"] for r in recs})
+            table[f"{method}/{topology}"] = {"seeds": [r["cell"]["seed"] for r in recs], "final": finals}
+            lines.append(f"| {method} | {topology} | {','.join(str(r['cell']['seed']) for r in recs)} | "
+                         f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
+                         f"{', '.join(str(h) for h in human)} | {', '.join(str(x) for x in last)} | {', '.join(commits)} |")
+    (out_dir / "table.md").write_text("\n".join(lines) + "\n")
+    if records:
+        from common import plots
+
+        curves = {f"{m} ({t})": [r["rows"] for r in recs] for (m, t), recs in sorted(groups.items())}
+        plots.plot_curves_by_method(curves, out_dir / "learning_curves.png",
+                                    title="ActiveTrack: proctor train vs proctor up --actors 2")
+    return table
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="proctor experiment up-vs-train", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--topologies", default=",".join(TOPOLOGIES))
+    parser.add_argument("--jobs", type=int, default=2, help="cells at a time (default 2)")
+    parser.add_argument("--steps", type=int, default=STEPS)
+    parser.add_argument("--results", default="results")
+    parser.add_argument("--runs", default="runs")
+    parser.add_argument("--aggregate-only", action="store_true")
+    args = parser.parse_args(argv)
+    todo = []
+    for seed in (int(s) for s in args.seeds.split(",")):
+        for method in args.methods.split(","):
+            for topology in args.topologies.split(","):
+                if not (Path(args.results) / "up-vs-train" / "cells" / f"{cell_key(topology, method, seed)}.json").exists():
+                    todo.append((topology, method, seed))
+    if not args.aggregate_only and todo:
+        print(f"[up-vs-train] {len(todo)} cell(s) to run, {args.jobs} at a time", flush=True)
+        import multiprocessing
+
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps): (t, m, s) for t, m, s in todo}
+            for f in as_completed(futures):
+                try:
+                    print(f"[up-vs-train] {f.result()}: done", flush=True)
+                except Exception as exc:  # one failed cell does not stop the others; it stays to do
+                    print(f"[up-vs-train] {cell_key(*futures[f])}: failed: {exc}", flush=True)
+                aggregate(args.results)
+    print(json.dumps(aggregate(args.results)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
