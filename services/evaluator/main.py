@@ -34,6 +34,9 @@ def _env(name: str, default=None, cast=str):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=TASKS, default=_env("PROCTOR_TASK", "active_track"))
     parser.add_argument("--episodes", type=int, help="evaluation episodes per version (default 5 / 100)")
+    parser.add_argument("--every-env-steps", type=int,
+                        help="evaluate the first version at or past each multiple of this many trained env steps "
+                             "(default: the task's, 100 / 1,000; 0: every newer version)")
     parser.add_argument("--episode-steps", type=int,
                         help="evaluation episode length (default 200 for active_track; 0 = the task's own)")
     parser.add_argument("--seed-base", type=int, default=EvaluatorConfig.seed_base,
@@ -59,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> EvaluatorConfig:
     return EvaluatorConfig(task=args.task, episodes=args.episodes, episode_steps=args.episode_steps,
                            seed_base=args.seed_base, min_interval=args.min_interval,
-                           until_env_steps=args.until_env_steps, run_dir=args.run_dir, id=args.id).resolved()
+                           until_env_steps=args.until_env_steps, run_dir=args.run_dir, id=args.id,
+                           every_env_steps=args.every_env_steps).resolved()
 
 
 def run(args, stop: threading.Event | None = None) -> int:

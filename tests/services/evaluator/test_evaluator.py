@@ -41,7 +41,7 @@ def decoded(fields):
 
 
 def core(tmp_path, **kw):
-    base = dict(task="active_track", episodes=2, episode_steps=30, run_dir=str(tmp_path / "eval"))
+    base = dict(task="active_track", episodes=2, episode_steps=30, every_env_steps=0, run_dir=str(tmp_path / "eval"))
     base.update(kw)
     return EvaluatorCore(EvaluatorConfig(**base))
 
@@ -102,6 +102,19 @@ def test_core_rejects_weights_of_another_task_and_respects_min_interval(tmp_path
     # an abort before the first episode leaves the version pending
     c.on_weights(decoded(weights(lrn, 3, 30)))
     assert c.evaluate_latest(200.0, abort=lambda: True) is None and c.pending["version"] == 3
+
+
+def test_core_evaluates_at_the_task_marks_by_default(tmp_path):
+    c = EvaluatorCore(EvaluatorConfig(task="active_track", episodes=1, episode_steps=10, run_dir=str(tmp_path / "e")))
+    assert c.config.every_env_steps == 100  # the paper's schedule for ActiveTrack
+    lrn = learner()
+    evaluated = []
+    for version, env_steps in ((1, 40), (2, 99), (3, 100), (4, 150), (5, 230), (6, 260), (7, 300)):
+        c.on_weights(decoded(weights(lrn, version, env_steps)))
+        row = c.evaluate_latest(float(version))
+        if row is not None:
+            evaluated.append(row["env_steps"])
+    assert evaluated == [100, 230, 300]  # the first version at or past each mark
 
 
 def evaluator_args(router, run_dir, *extra):
