@@ -179,6 +179,7 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
     "cmd": {
         "actor": (_STR, True), "station": (_STR, True), "epoch": (_INT, True), "seq": (_INT, True),
         "sent": (_FLOAT, True), "action": (_arr("f", 1), True), "env_step": (_INT, False),
+        "last": (_BOOL, False),
     },
     # station/oracle -> supervisor (query payloads) and replies
     "takeover": {"actor": (_STR, True), "station": (_STR, True), "kind": (_STR, True), "sent": (_FLOAT, True)},

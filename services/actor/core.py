@@ -204,6 +204,7 @@ class ActorCore:
         self.armed_at: float | None = None  # watchdog reference: grant, last accepted cmd, last human step
         self.last_seq: int | None = None  # last accepted cmd seq of this epoch
         self.last_cmd_time: float | None = None
+        self.pending_last = False  # the pending command is the last of its station (the operator let go)
         self.pending_action: np.ndarray | None = None  # latest accepted, not yet executed command
         self.pending_seq: int | None = None
 
@@ -337,6 +338,7 @@ class ActorCore:
         if self.pending_action is not None:
             self.stats["cmds_superseded"] += 1
         self.pending_action, self.pending_seq = action, seq
+        self.pending_last = bool(msg.get("last", False))
         self.last_seq = seq
         self.last_cmd_time = self.armed_at = now
         self.stats["cmds_accepted"] += 1
@@ -452,6 +454,7 @@ class ActorCore:
                 return False  # waiting for the station's next command
             action, human = self.pending_action, True
             self.pending_action = None
+            let_go = self.pending_last
         else:
             if self.waiting_for_help:
                 if self.heard_supervisor or now - self._first_tick < self.cfg.first_contact_wait:
@@ -464,6 +467,10 @@ class ActorCore:
                 return False
             action, human = self._agent_action(), False
         self._step(action, human, now)
+        if human and let_go:  # the operator let go: this was the stop command; hold now, not at the deadline
+            self.held, self.pending_last = True, False
+            self.stats["holds"] += 1
+            self.stats["let_go"] += 1
         self._schedule_next_step(now)
         self.flow_used += 1
         return True

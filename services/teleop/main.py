@@ -473,7 +473,9 @@ class Station:
         if action is None:
             return False
         try:
-            payload = encode("cmd", self.core.cmd_message(action, state))
+            # a person's device that is no longer engaged gives its one stop command: the last one
+            last = hasattr(self.device, "engaged") and not self.device.engaged
+            payload = encode("cmd", self.core.cmd_message(action, state, last=last))
         except (ValueError, ProtocolError) as exc:  # NaN or a wrong shape from the device: never sent
             self.core.rejects.reject("bad_device_action", str(exc))
             return False

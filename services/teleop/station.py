@@ -141,13 +141,14 @@ class StationCore:
             return False
         return (epoch, state["episode"], state["env_steps"]) != self._commanded_step
 
-    def cmd_message(self, action, state: dict) -> dict:
-        """The `cmd` for `action` in answer to `state` (call only when `ready(state)`)."""
+    def cmd_message(self, action, state: dict, last: bool = False) -> dict:
+        """The `cmd` for `action` in answer to `state` (call only when `ready(state)`); `last`: the
+        operator let go and this is the stop command (the actor holds right after it)."""
         a = np.asarray(action, dtype=np.float32)
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
             raise ValueError(f"device action must be a finite 1-D vector, got {a!r:.80}")
         msg = {"actor": self.actor_id, "station": self.station_id, "epoch": self.epoch, "seq": self.seq,
-               "sent": self._wall(), "action": a, "env_step": int(state["env_steps"])}
+               "sent": self._wall(), "action": a, "env_step": int(state["env_steps"]), "last": bool(last)}
         self.seq += 1
         self.cmds_sent += 1
         self._commanded_step = (int(state["epoch"]), state["episode"], state["env_steps"])

@@ -59,12 +59,11 @@ def check_trial(r: dict, exact_off_axis: bool = True) -> None:
     period = r["step_period"]
     assert math.isfinite(period) and period >= 0
     assert r["deadline"] == pytest.approx(DEADLINE)
-    # the watchdog, on the actor's own stamps: hold within the deadline of the last command, which
-    # the actor accepted at most one step period before it executed it in the last human step
-    assert DEADLINE - period - SLACK <= r["hold_after_last_step"] <= DEADLINE + SLACK, (r["hold_after_last_step"], period)
-    # from the release input: the station sees it at the next state, the actor runs what was sent
-    # at its next step slot, then the deadline
-    assert r["hold_after_release"] <= DEADLINE + 2 * period + SLACK, (r["hold_after_release"], period)
+    # the actor's own stamps: held at most a deadline after the last human step (sooner when the
+    # device's stop command says the operator let go: the actor holds right after it)
+    assert 0 <= r["hold_after_last_step"] <= DEADLINE + SLACK, (r["hold_after_last_step"], period)
+    # the bound, from the release input: held within the deadline + 10 ms
+    assert r["hold_after_release"] <= DEADLINE + SLACK, (r["hold_after_release"], period)
     # handed back to the agent after the hold grace (release query + supervisor: well under 3 s more)
     assert HOLD_GRACE <= r["back_to_agent_after_hold"] <= HOLD_GRACE + 3.0, r["back_to_agent_after_hold"]
     holds = [e for e in r["events"] if e.startswith("hold")]
