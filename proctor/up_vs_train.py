@@ -43,8 +43,10 @@ def cell_key(topology: str, method: str, seed: int) -> str:
     return f"{topology}-{method}-s{seed}"
 
 
-def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS) -> str:
-    """Run one cell to the end and store its summary and metrics rows; returns its key."""
+def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS,
+             commit: str | None = None) -> str:
+    """Run one cell to the end and store its summary and metrics rows with `commit`, the code that
+    ran it (taken when the experiment starts: later commits do not change a running cell); returns its key."""
     from common.evaluation import read_metrics
 
     key = cell_key(topology, method, seed)
@@ -74,7 +76,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
         summary = json.loads((run_dir / "summary.json").read_text())
         rows = read_metrics(run_dir / "evaluator" / "metrics.jsonl")
     record = {"cell": {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps},
-              "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": git_commit(),
+              "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     path = Path(results) / "up-vs-train" / "cells" / f"{key}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,7 +141,9 @@ def main(argv=None) -> int:
         import multiprocessing
 
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps): (t, m, s) for t, m, s in todo}
+            commit = git_commit()
+            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps, commit): (t, m, s)
+                       for t, m, s in todo}
             for f in as_completed(futures):
                 try:
                     print(f"[up-vs-train] {f.result()}: done", flush=True)
