@@ -65,3 +65,29 @@ def running_actor(router, **kw):
 def actor_factory(router):
     """`actor_factory(**ActorConfig fields)`: a context manager running an actor on the test router."""
     return lambda **kw: running_actor(router, **kw)
+
+
+@contextlib.contextmanager
+def running_supervisor(router, cfg=None, **kw):
+    """The real SupervisorService (services/supervisor/main.py) in a thread; stopped on leaving."""
+    from services.supervisor.core import SupervisorConfig
+    from services.supervisor.main import SupervisorService
+
+    svc = SupervisorService(cfg or SupervisorConfig(), TransportConfig(router=router), **kw)
+    stop, result = threading.Event(), {}
+    thread = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
+    thread.start()
+    assert svc.ready.wait(20), "supervisor did not come up"
+    try:
+        yield svc
+    finally:
+        stop.set()
+        thread.join(20)
+        assert not thread.is_alive(), "supervisor did not stop"
+
+
+@pytest.fixture
+def supervisor_factory(router):
+    """`supervisor_factory(cfg=None, **SupervisorService kwargs)`: a context manager running the real
+    supervisor on the test router."""
+    return lambda cfg=None, **kw: running_supervisor(router, cfg, **kw)

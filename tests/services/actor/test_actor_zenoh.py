@@ -242,21 +242,10 @@ def env_steps(s):
 
 
 @pytest.fixture
-def supervisor(router):
-    """The real supervisor service (no oracle) on the test router."""
-    from common.transport import TransportConfig
-    from services.supervisor.core import SupervisorConfig
-    from services.supervisor.main import SupervisorService
-
-    svc, stop, result = SupervisorService(SupervisorConfig(), TransportConfig(router=router), oracle=False), \
-        threading.Event(), {}
-    thread = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
-    thread.start()
-    assert svc.ready.wait(20), "supervisor did not come up"
-    yield svc
-    stop.set()
-    thread.join(20)
-    assert not thread.is_alive(), "supervisor did not stop"
+def supervisor(supervisor_factory):
+    """The real supervisor service (no oracle) in a thread."""
+    with supervisor_factory(oracle=False) as svc:
+        yield svc
 
 
 def test_a_person_at_a_scripted_station_drives_at_20_hz(router, session, supervisor, actor_factory):

@@ -10,55 +10,50 @@ import pytest
 
 from common.interventions import ActiveTrackTrigger
 from common.protocol import Keys, decode
-from common.transport import TransportConfig
 from services.supervisor.core import SupervisorConfig
-from services.supervisor.main import SupervisorService
 
 pytestmark = pytest.mark.timeout(180)
 K = Keys()
 
 
-def running_supervisor(router, cfg):
-    svc = SupervisorService(cfg, TransportConfig(router=router), task="active_track", seed=0)
-    stop, result = threading.Event(), {}
-    thread = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
-    thread.start()
-    assert svc.ready.wait(20), "supervisor did not come up"
-    return svc, stop, thread
-
-
-def test_no_trigger_state_goes_by_unhandled_at_full_speed(router, session, actor_factory):
-    # a budget that never runs out within the run: every trigger state must reach the oracle
-    cfg = SupervisorConfig(budget=1_000_000, total_steps=1_000_000)
-    svc, stop, thread = running_supervisor(router, cfg)
+def collect_transitions(session, actor, fields):
+    """Every transition of `actor` as a tuple of `fields`, appended by a subscriber; (rows, lock, sub)."""
     rows, lock = [], threading.Lock()
 
     def on_batch(sample):
         m = decode("transitions", sample.payload.to_bytes())
         with lock:
-            rows.extend(zip(m["obs"], m["human"], m["next_obs"]))
+            rows.extend(zip(*(m[f] for f in fields)))
 
-    sub = session.declare_subscriber(K.transitions("a1"), on_batch)
-    try:
+    return rows, lock, session.declare_subscriber(K.transitions(actor), on_batch)
+
+
+def wait_until(lock, done, timeout=90.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with lock:
+            if done():
+                return
+        time.sleep(0.05)
+
+
+#: a budget that never runs out within these runs: every trigger state must reach the oracle
+ENDLESS = dict(budget=1_000_000, total_steps=1_000_000)
+
+
+def test_no_trigger_state_goes_by_unhandled_at_full_speed(session, supervisor_factory, actor_factory):
+    rows, lock, sub = collect_transitions(session, "a1", ("obs", "human"))
+    with supervisor_factory(SupervisorConfig(**ENDLESS), task="active_track", seed=0) as svc:
         with actor_factory(actor_id="a1", batch_size=32) as actor:
             t0 = time.monotonic()
-            deadline = t0 + 90
-            while time.monotonic() < deadline:
-                with lock:
-                    n, humans = len(rows), sum(bool(h) for _, h, _ in rows)
-                if n >= 3_000 and humans >= 100:
-                    break
-                time.sleep(0.05)
+            wait_until(lock, lambda: len(rows) >= 3_000 and sum(bool(h) for _, h in rows) >= 100)
             elapsed = time.monotonic() - t0
             core = actor.core
             assert core.help_open, "the supervisor's controls never invited the actor to ask"
-    finally:
-        sub.undeclare()
-        stop.set()
-        thread.join(20)
+    sub.undeclare()
     with lock:
-        obs = np.array([o for o, _, _ in rows])
-        human = np.array([bool(h) for _, h, _ in rows])
+        obs = np.array([o for o, _ in rows])
+        human = np.array([bool(h) for _, h in rows])
     trigger = ActiveTrackTrigger()
     fired = np.array([trigger.needs_help(o, 1) for o in obs])
     agent_on_trigger = int(np.sum(fired & ~human))
@@ -72,31 +67,15 @@ def test_no_trigger_state_goes_by_unhandled_at_full_speed(router, session, actor
     print(f"stale commands refused: {core.rejects.snapshot().get('stale_state', 0)}")
 
 
-def test_human_transitions_store_the_observation_the_action_was_computed_from(router, session, actor_factory):
+def test_human_transitions_store_the_observation_the_action_was_computed_from(session, supervisor_factory,
+                                                                             actor_factory):
     from common.operators import make_operator
 
-    cfg = SupervisorConfig(budget=1_000_000, total_steps=1_000_000)
-    svc, stop, thread = running_supervisor(router, cfg)
-    rows, lock = [], threading.Lock()
-
-    def on_batch(sample):
-        m = decode("transitions", sample.payload.to_bytes())
-        with lock:
-            rows.extend(zip(m["obs"], m["action"], m["human"]))
-
-    sub = session.declare_subscriber(K.transitions("a1"), on_batch)
-    try:
+    rows, lock, sub = collect_transitions(session, "a1", ("obs", "action", "human"))
+    with supervisor_factory(SupervisorConfig(**ENDLESS), task="active_track", seed=0):
         with actor_factory(actor_id="a1", batch_size=16):
-            deadline = time.monotonic() + 90
-            while time.monotonic() < deadline:
-                with lock:
-                    if sum(bool(h) for _, _, h in rows) >= 60:
-                        break
-                time.sleep(0.05)
-    finally:
-        sub.undeclare()
-        stop.set()
-        thread.join(20)
+            wait_until(lock, lambda: sum(bool(h) for _, _, h in rows) >= 60)
+    sub.undeclare()
     # the oracle's operator (noise 0, delay 0) is a function of the observation it saw, reset at each
     # takeover; its first command of a lease depends only on that observation: recompute it
     operator = make_operator("active_track")

@@ -16,10 +16,8 @@ import threading
 import numpy as np
 import pytest
 
-from common.transport import TransportConfig
 from services.bench import DRIVE_COMPONENT, JoystickOperator, KeyboardOperator, MTMOperator, station_trial
 from services.supervisor.core import SupervisorConfig
-from services.supervisor.main import SupervisorService
 from services.teleop.main import HOLD_GRACE
 
 pytestmark = pytest.mark.timeout(180)
@@ -33,17 +31,10 @@ SLACK = 0.010
 
 
 @pytest.fixture
-def supervisor(router):
+def supervisor(supervisor_factory):
     """The real supervisor service (no oracle) in a thread."""
-    svc = SupervisorService(SupervisorConfig(ttl=1.0), TransportConfig(router=router), oracle=False)
-    stop, result = threading.Event(), {}
-    thread = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
-    thread.start()
-    assert svc.ready.wait(20), "supervisor did not come up"
-    yield svc
-    stop.set()
-    thread.join(20)
-    assert not thread.is_alive(), "supervisor did not stop"
+    with supervisor_factory(SupervisorConfig(ttl=1.0), oracle=False) as svc:
+        yield svc
 
 
 def check_trial(r: dict, exact_off_axis: bool = True) -> None:
