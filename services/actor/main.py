@@ -387,7 +387,10 @@ class ActorService:
             return
         if core.on_weights(msg):
             self._have_weights.set()
-            log.info("actor %s loaded weights v%d", self.cfg.actor_id, core.policy_version)
+            # weights arrive with every update: the first load and every 1,000th are worth a line
+            loaded = core.stats["weights_loaded"]
+            (log.info if loaded == 1 or loaded % 1000 == 0 else log.debug)(
+                "actor %s loaded weights v%d (%d loads)", self.cfg.actor_id, core.policy_version, loaded)
 
     def _fetch_weights(self, session) -> None:
         """Query the learner's latest weights until some are loaded (the learner may be absent)."""

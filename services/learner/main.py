@@ -159,8 +159,9 @@ def run(args, stop: threading.Event | None = None) -> int:
         payload = encode("weights", msg if msg is not None else service.weights_message())
         latest_weights[0] = payload
         weights_pub.put(payload)
-        log.info("weights v%d (trained on %d of %d env steps, %d bytes)", service.learner.policy_version,
-                 service.trained_env_steps, service.env_steps, len(payload))
+        (log.info if service.weights_sent == 1 or service.weights_sent % 1000 == 0 else log.debug)(
+            "weights v%d (trained on %d of %d env steps, %d bytes)", service.learner.policy_version,
+            service.trained_env_steps, service.env_steps, len(payload))
 
     def save() -> None:
         service.checkpoint(ckpt)
