@@ -93,8 +93,14 @@ def test_liveliness_and_weights_from_late_learner(router, session, actor_factory
     states = Collector(session, K.state("a1"), "state")
     batches = Collector(session, K.transitions("a1"), "transitions")
     with actor_factory(step_rate_hz=200):
-        replies = list(session.liveliness().get(K.alive("actor", "a1"), timeout=5.0))
-        assert [str(r.ok.key_expr) for r in replies if r.ok] == [K.alive("actor", "a1")]
+        # the token is declared before `ready`; its way through the router to our session takes a moment
+        alive, deadline = [], time.monotonic() + 15
+        while not alive and time.monotonic() < deadline:
+            replies = session.liveliness().get(K.alive("actor", "a1"), timeout=2.0)
+            alive = [str(r.ok.key_expr) for r in replies if r.ok]
+            if not alive:
+                time.sleep(0.1)
+        assert alive == [K.alive("actor", "a1")]
         # no learner yet: the actor acts anyway
         states.wait_for(lambda s: s["env_steps"] > 20 and s["policy_version"] == -1, what="random acting")
         # a learner appears: its queryable answers the actor's retried start-up query
