@@ -97,8 +97,13 @@ def test_leases_over_zenoh_grant_refuse_heartbeat_expire_and_bad_payloads(router
     svc, shutdown = start(ep, SupervisorConfig(ttl=1.0, actors=("a0",)), oracle=False)
     try:
         # the liveliness token and the periodic republish of a known actor's control
-        alive = list(client.liveliness().get(K.alive("supervisor", "*"), timeout=5.0))
-        assert [str(r.ok.key_expr) for r in alive if r.ok] == [K.alive("supervisor", "main")]
+        names, deadline = [], time.monotonic() + 15  # the token may take a moment through the router
+        while not names and time.monotonic() < deadline:
+            names = [str(r.ok.key_expr) for r in client.liveliness().get(K.alive("supervisor", "*"), timeout=2.0)
+                     if r.ok]
+            if not names:
+                time.sleep(0.1)
+        assert names == [K.alive("supervisor", "main")]
         first = wait_for(controls, lambda c: True)
         assert (first["mode"], first["station"], first["epoch"]) == ("agent", NO_STATION, 0)
 
