@@ -31,6 +31,7 @@ from common.protocol import Keys, ProtocolError, decode, encode
 from common.tasks import METHODS, TASK_NAMES, task_spec
 from common.transport import RejectCounter, TransportConfig, open_session
 from services.supervisor.core import RESERVED_STATIONS, Supervisor, SupervisorConfig
+from services.supervisor.node import sync_message
 
 log = logging.getLogger("proctor.supervisor")
 
@@ -249,11 +250,8 @@ class SupervisorService:
             self._cmd_pub(m["actor"]).put(encode("cmd", m))
             self.published["cmd"] += 1
         for state in asking.values():  # then the answer: the actor may go on from that state
-            mine = [m for m in cmds if m["actor"] == state["actor"]]
-            self._sync_pub(state["actor"]).put(encode("sync", {
-                "actor": state["actor"], "role": "supervisor", "seq": int(state["seq"]),
-                "epoch": sup.epoch(state["actor"]), "cmd_seq": int(mine[-1]["seq"]) if mine else -1,
-                "weights_version": -1, "sent": time.time()}))
+            self._sync_pub(state["actor"]).put(encode("sync", sync_message(
+                state, sup.epoch(state["actor"]), cmds, time.time())))
         sup.checkpoint(now)  # counted steps reach the disk at most `checkpoint_every` s late
         for ev in sup.pop_events():
             self._events_pub.put(encode("intervention", ev))

@@ -21,10 +21,16 @@ class Answer:
     events: list = field(default_factory=list)
 
     def sync_message(self, state: dict, epoch: int, wall: float) -> dict:
-        """The `sync` message of the supervisor for this answer (lock-step mode)."""
-        mine = [c for c in self.cmds if c["actor"] == state["actor"]]
-        return {"actor": state["actor"], "role": "supervisor", "seq": int(state["seq"]), "epoch": int(epoch),
-                "cmd_seq": int(mine[-1]["seq"]) if mine else -1, "weights_version": -1, "sent": wall}
+        """The `sync` message of the supervisor for this answer."""
+        return sync_message(state, epoch, self.cmds, wall)
+
+
+def sync_message(state: dict, epoch: int, cmds: list, wall: float) -> dict:
+    """The supervisor's `sync` answering `state`: the actor's epoch after it, and the seq of the
+    newest of `cmds` for that actor (-1 if none). Lock-step answers and help answers alike."""
+    mine = [c for c in cmds if c["actor"] == state["actor"]]
+    return {"actor": state["actor"], "role": "supervisor", "seq": int(state["seq"]), "epoch": int(epoch),
+            "cmd_seq": int(mine[-1]["seq"]) if mine else -1, "weights_version": -1, "sent": wall}
 
 
 def answer_state(sup, oracle, state: dict, now: float) -> Answer:
