@@ -68,6 +68,11 @@ class Keys:
         return f"{self.prefix}/learner/flow"
 
     @property
+    def ack(self) -> str:
+        """The learner's acknowledgements: per actor, the newest batch seq that is durable."""
+        return f"{self.prefix}/learner/ack"
+
+    @property
     def learner_stats(self) -> str:
         return f"{self.prefix}/learner/stats"
 
@@ -153,6 +158,7 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
         "obs": (_arr("f", 2), True), "action": (_arr("f", 2), True), "reward": (_arr("f", 1), True),
         "next_obs": (_arr("f", 2), True), "terminated": (_arr("b", 1), True), "truncated": (_arr("b", 1), True),
         "human": (_arr("b", 1), True), "policy_version": (_arr("i", 1), True),
+        "incarnation": (_STR, False), "oldest_unacked": (_INT, False),
     },
     # learner -> actors, evaluator: the actor's network
     "weights": {
@@ -202,6 +208,10 @@ SCHEMAS: dict[str, dict[str, tuple]] = {
         "camera_losses": (_INT, True), "success_rate": (_FLOAT, True), "interventions": (_INT, True),
         "task": (_STR, True), "sent": (_FLOAT, True),
     },
+    # learner -> actors: per actor, the newest batch seq that is durable (journaled and fsynced, or
+    # in a checkpoint); `run` is the learner's run (kept across restores), `boot` new at every start
+    "ack": {"sent": (_FLOAT, True), "learner": (_STR, True), "run": (_STR, True), "boot": (_STR, True),
+            "acks": (_MAP, True)},
     # learner -> anyone
     "learner_stats": {"sent": (_FLOAT, True), "stats": (_MAP, True)},
     # supervisor / learner -> actor, lock-step mode only: "state `seq` answered" (supervisor: the
@@ -324,6 +334,13 @@ def _check_semantics(kind: str, m: dict) -> None:
             raise ProtocolError("transitions: obs and next_obs shapes differ")
         if m["seq"] < 0:
             raise ProtocolError("transitions: negative seq")
+        if m.get("oldest_unacked") is not None and not 0 <= m["oldest_unacked"] <= m["seq"]:
+            raise ProtocolError(f"transitions: oldest_unacked {m['oldest_unacked']} not in [0, seq {m['seq']}]")
+    elif kind == "ack":
+        for actor, a in m["acks"].items():
+            if (not isinstance(a, dict) or set(a) != {"incarnation", "seq"} or not isinstance(a["seq"], int)
+                    or isinstance(a["seq"], bool) or a["seq"] < -1 or not isinstance(a["incarnation"], str)):
+                raise ProtocolError(f"ack.acks.{actor}: must be a map of incarnation (str) and seq (int >= -1)")
     elif kind in ("control",) and m["mode"] not in MODES:
         raise ProtocolError(f"control: mode must be one of {MODES}, got {m['mode']!r}")
     elif kind == "state" and m["mode"] not in MODES:

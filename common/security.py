@@ -7,8 +7,8 @@ deployment's prefix), and nothing else, on any key.
 
 | role       | puts                                   | subscribes to                      | other |
 |------------|----------------------------------------|------------------------------------|-------|
-| actor      | `P/actor/*/transitions`, `state`, `frame` | `P/actor/*/control`, `cmd`, `P/learner/weights`, `flow` | queries weights; token `P/alive/actor/*`; liveliness subscriber `P/actor/*/watch/*` |
-| learner    | `P/learner/weights`, `flow`, `stats`   | `P/actor/*/transitions`            | serves weights; token `P/alive/learner/*` |
+| actor      | `P/actor/*/transitions`, `state`, `frame` | `P/actor/*/control`, `cmd`, `P/learner/weights`, `flow`, `ack` | queries weights; token `P/alive/actor/*`; liveliness subscriber `P/actor/*/watch/*`, `P/alive/learner/*` |
+| learner    | `P/learner/weights`, `flow`, `stats`, `ack` | `P/actor/*/transitions`            | serves weights; token `P/alive/learner/*` |
 | supervisor | `P/actor/*/control`, `cmd` (oracle), `P/supervisor/leases`, `interventions` | `P/actor/*/state`, `P/supervisor/heartbeat` | serves `takeover`, `release`; token |
 | evaluator  | `P/evaluator/metrics`                  | `P/learner/weights`, `P/supervisor/leases` | queries weights; asks for `P/alive/learner/*`; token |
 | watcher    | -                                      | `P/evaluator/metrics`, `P/supervisor/leases` | - |
@@ -86,11 +86,12 @@ def role_grants(prefix: str = "proctor") -> dict[str, list[Grant]]:
     roles = {
         "actor": [*v["puts"](f"{actor}/transitions", f"{actor}/state", f"{actor}/frame"),  # frames while matched
                   *v["subscribes"](f"{actor}/control", f"{actor}/cmd", f"{actor}/sync", f"{P}/learner/weights",
-                                   f"{P}/learner/flow"),
+                                   f"{P}/learner/flow", f"{P}/learner/ack"),
                   *v["queries"](f"{P}/learner/weights"),
                   *v["declares_token"](f"{P}/alive/actor/*"),
-                  *v["watches_tokens"](f"{actor}/watch/*")],
-        "learner": [*v["puts"](f"{P}/learner/weights", f"{P}/learner/flow", f"{P}/learner/stats", f"{actor}/sync"),
+                  *v["watches_tokens"](f"{actor}/watch/*", f"{P}/alive/learner/*")],
+        "learner": [*v["puts"](f"{P}/learner/weights", f"{P}/learner/flow", f"{P}/learner/stats", f"{P}/learner/ack",
+                               f"{actor}/sync"),
                     *v["subscribes"](f"{actor}/transitions"),
                     *v["serves"](f"{P}/learner/weights"),
                     *v["declares_token"](f"{P}/alive/learner/*")],

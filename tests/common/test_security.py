@@ -22,6 +22,7 @@ A = f"{P}/actor/a0"
 KEYS = {
     "transitions": f"{A}/transitions", "state": f"{A}/state", "frame": f"{A}/frame", "control": f"{A}/control",
     "cmd": f"{A}/cmd", "sync": f"{A}/sync", "weights": f"{P}/learner/weights", "flow": f"{P}/learner/flow", "stats": f"{P}/learner/stats",
+    "ack": f"{P}/learner/ack",
     "takeover": f"{P}/supervisor/takeover", "release": f"{P}/supervisor/release",
     "heartbeat": f"{P}/supervisor/heartbeat", "leases": f"{P}/supervisor/leases",
     "interventions": f"{P}/supervisor/interventions", "metrics": f"{P}/evaluator/metrics",
@@ -44,8 +45,8 @@ NONE: set = set()
 #: the reply), serve (receive queries and reply); a publisher sees subscribers exactly where it may put
 MAY = {
     "actor": {"put": {"transitions", "state", "frame", "mtmr_actor_state"},
-              "subscribe": {"control", "cmd", "sync", "weights", "flow"}, "query": {"weights"}, "serve": NONE},
-    "learner": {"put": {"weights", "flow", "stats", "sync"}, "subscribe": {"transitions"}, "query": NONE,
+              "subscribe": {"control", "cmd", "sync", "weights", "flow", "ack"}, "query": {"weights"}, "serve": NONE},
+    "learner": {"put": {"weights", "flow", "stats", "ack", "sync"}, "subscribe": {"transitions"}, "query": NONE,
                 "serve": {"weights"}},
     "supervisor": {"put": {"control", "cmd", "sync", "leases", "interventions"},
                    "subscribe": {"state", "heartbeat", "mtmr_actor_state"}, "query": NONE,
@@ -65,7 +66,7 @@ TOKENS = {"alive_actor": f"{P}/alive/actor/{{u}}", "alive_learner": f"{P}/alive/
           "other": f"{P}/other/{{u}}"}
 #: declare a token; watch tokens (liveliness subscriber with history); ask for tokens (liveliness query)
 MAY_TOKENS = {
-    "actor": {"declare": {"alive_actor"}, "watch": {"watch"}, "ask": NONE},
+    "actor": {"declare": {"alive_actor"}, "watch": {"watch", "alive_learner"}, "ask": NONE},
     "learner": {"declare": {"alive_learner"}, "watch": NONE, "ask": NONE},
     "supervisor": {"declare": {"alive_supervisor"}, "watch": NONE, "ask": NONE},
     "evaluator": {"declare": {"alive_evaluator"}, "watch": NONE, "ask": {"alive_learner"}},
