@@ -212,6 +212,15 @@ class Journal:
         self.durable = self.last
         return self.durable
 
+    def continue_after(self, position: int) -> None:
+        """Number the next record `position + 1` (a journal younger than the checkpoint that covers
+        `position`, e.g. its directory was removed): a new segment starts there."""
+        if position <= self.last:
+            return
+        self.sync()
+        self._close_file()
+        self.last = self.durable = position
+
     def rotate(self) -> None:
         """Sync, then start a new segment for the next record."""
         self.sync()

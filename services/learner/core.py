@@ -3,12 +3,23 @@
 `LearnerService` wraps a `common.learner.Learner` with what a distributed learner needs on top:
 
 - **Streams.** Actors send `transitions` batches numbered per actor (`seq` from 0). The core keeps
-  one record per actor id: a `seq` that jumps counts the skipped batches as *gaps* (lost in
-  transit, or sent while this learner was down); a `seq` at or below the last one is a *duplicate*
-  and is dropped; `seq` 0 from a known actor is a *restart* (a new incarnation: its sequence starts
-  again), unless its `sent` stamp equals the current incarnation's first batch (then it is the
-  duplicate of that batch). A new actor whose first batch has `seq` > 0 joined before this learner
-  did; that is recorded (`first_seq`), not counted as a gap.
+  one record per actor id: a `seq` at or below the last one is a *duplicate* and is dropped. A batch
+  that names its `incarnation` (the actor's stream, kept across the actor's restarts when it has a
+  run directory) and its `oldest_unacked` (the lowest seq the actor still holds) is taken in seq
+  order only: a new incarnation from a known actor is a *restart* (its stream starts again at its
+  `oldest_unacked`); a batch beyond the next expected seq while the actor still holds the missing
+  ones is dropped (`out_of_order`: the actor resends them, then it); if the actor no longer holds
+  them (acknowledged by an earlier learner) the skip is counted as *gaps*. A batch without those
+  fields (an older actor) follows the older rule: a `seq` that jumps counts the skipped batches as
+  gaps, and `seq` 0 from a known actor is a restart unless its `sent` stamp equals the current
+  incarnation's first batch (then it is the duplicate of that batch). A new actor whose first batch
+  has `seq` > 0 joined before this learner did; that is recorded (`first_seq`), not a gap.
+- **Durability** (docs/architecture.md, "Durability"). With a journal attached (`open_journal`),
+  every batch that reaches the core (before `done`) is appended to it, and its fsync (a group
+  commit, `sync_journal`) makes it durable; a checkpoint records the journal position it covers,
+  and `open_journal` after `restore` replays the records after that position through
+  `on_transitions`, so the replay buffer and the stream table come back as they were. `ack_message()`
+  names, per actor, the newest seq that is durable (journaled and fsynced, or in a checkpoint).
 - **Validation.** Every batch goes through `Learner.ingest`, which stores all of it or nothing; a
   `ValueError` is a counted rejection (`invalid_batch`, or `human_for_sac` when a plain-SAC learner
   receives human-flagged steps). A rejected batch still advances its actor's `seq` (it arrived:
@@ -81,6 +92,12 @@ class LearnerServiceConfig:
     """where learner.pt and learner_config.json go; default runs/up-{task}-{method}-s{seed}/learner"""
     id: str = "0"
     """this learner's id in its liveliness token P/alive/learner/{id}"""
+    journal_sync_ms: float = 20.0
+    """group commit: a journaled batch waits at most this many milliseconds for its fsync"""
+    journal_sync_records: int = 64
+    """group commit: fsync once this many journaled batches wait"""
+    ack_every: float = 0.5
+    """seconds between two `ack` messages when no new batch became durable"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, hidden, lr, omega, buffer_capacity, ...)"""
 
@@ -105,6 +122,8 @@ class LearnerServiceConfig:
             problems.append(f"utd must be a finite number >= 0, got {cfg.utd}")
         if cfg.weights_every < 1:
             problems.append(f"weights_every must be >= 1, got {cfg.weights_every}")
+        if not cfg.journal_sync_ms >= 0 or cfg.journal_sync_records < 1 or not cfg.ack_every > 0:
+            problems.append("journal_sync_ms must be >= 0, journal_sync_records >= 1 and ack_every > 0")
         if not cfg.checkpoint_every > 0 or not cfg.stats_every > 0:
             problems.append("checkpoint_every and stats_every must be positive")
         if cfg.max_update_debt is not None and cfg.max_update_debt < 0:
@@ -154,6 +173,10 @@ class ActorStream:
     rejected: int = 0
     policy_version: int = -1
     """policy version of the newest transition ingested from this actor"""
+    incarnation: str | None = None
+    """the actor's stream (its batches' `incarnation`; None: an older actor that sends none)"""
+    out_of_order: int = 0
+    """batches dropped because they came before the ones missing ahead of them (resent later)"""
 
 
 class LearnerService:
@@ -182,6 +205,19 @@ class LearnerService:
         # this learner's incarnation: kept across checkpoint restores, new for a fresh learner, so
         # actors accept a fresh learner's (lower) weight versions instead of ignoring them for good
         self.run_id = secrets.token_hex(8)
+        self.boot_id = secrets.token_hex(8)
+        """new at every start of the process (acks name it: actors resend to a restarted learner)"""
+        self.out_of_order = 0
+        self.journal = None
+        """the `common.journal.Journal` of ingested batches (None: no durability, as in the serial topology)"""
+        self.journal_position = 0
+        """the journal position the learner's state covers (in the checkpoint)"""
+        self.replayed = 0
+        """journal records replayed at the last start"""
+        self.durable: dict[str, tuple[str, int]] = {}
+        """actor -> (incarnation, newest durable seq): what acks say"""
+        self._unsynced: list[tuple[int, str, str, int]] = []  # (journal position, actor, incarnation, seq)
+        self._replaying = False
         self._rate_mark: tuple[float, int] | None = None
         self._rate = 0.0
 
@@ -192,29 +228,84 @@ class LearnerService:
         self.rejects.reject(reason, detail)
 
     def on_transitions(self, msg: dict) -> int:
-        """Take one decoded `transitions` message; returns the number of transitions ingested."""
+        """Take one decoded `transitions` message; returns the number of transitions ingested.
+        With a journal attached, the message is journaled (durable after the next `sync_journal`)."""
         if self.done:
             self.after_done += 1
             return 0
-        actor, seq = str(msg["actor"]), int(msg["seq"])
-        s = self.actors.get(actor)
+        stream_before = self._stream_key(msg)
+        n, advanced = self._take(msg)
+        if self.journal is not None and not self._replaying:
+            from common.protocol import encode
+
+            position = self.journal.append(encode("transitions", msg))
+            self.journal_position = position
+            if advanced:
+                self._unsynced.append((position, *stream_before))
+        return n
+
+    @staticmethod
+    def _stream_key(msg: dict) -> tuple[str, str, int]:
+        return str(msg["actor"]), str(msg.get("incarnation") or ""), int(msg["seq"])
+
+    def _next_in_stream(self, s: ActorStream | None, msg: dict) -> str:
+        """What a batch is to its stream: "take", "duplicate" or "out_of_order" (and the stream's
+        bookkeeping: a new actor, a restart, gaps)."""
+        actor, seq, incarnation = str(msg["actor"]), int(msg["seq"]), msg.get("incarnation")
+        oldest = msg.get("oldest_unacked")
+        ordered = incarnation is not None and oldest is not None
         if s is None:
-            s = self.actors[actor] = ActorStream(index=len(self.actors), first_seq=seq)
-        elif seq == 0 and s.last_seq >= 0 and msg.get("sent") != s.start_sent:
-            s.restarts += 1
-            self.restarts += 1
-            s.last_seq = -1
-        elif seq <= s.last_seq:
-            s.duplicates += 1
-            self.duplicates += 1
-            return 0
+            if ordered and seq > oldest:
+                return "out_of_order"  # its first batches are still to come (resent)
+            s = self.actors[actor] = ActorStream(index=len(self.actors), first_seq=seq, incarnation=incarnation)
+            return "take"
+        if incarnation is not None and s.incarnation is not None and incarnation != s.incarnation:
+            if ordered and seq > oldest:
+                return "out_of_order"
+            self._restart(s, incarnation)
+            return "take"
+        if s.incarnation is None and seq == 0 and s.last_seq >= 0 and msg.get("sent") != s.start_sent:
+            self._restart(s, incarnation)
+            return "take"
+        if seq <= s.last_seq:
+            return "duplicate"
         if s.last_seq >= 0 and seq > s.last_seq + 1:
+            if ordered and oldest <= s.last_seq + 1:
+                return "out_of_order"  # the actor still holds the missing ones: they come first
             s.gaps += seq - s.last_seq - 1
             self.gaps += seq - s.last_seq - 1
+        if incarnation is not None:
+            s.incarnation = incarnation
+        return "take"
+
+    def _restart(self, s: ActorStream, incarnation: str | None) -> None:
+        s.restarts += 1
+        self.restarts += 1
+        s.last_seq = -1
+        s.incarnation = incarnation
+
+    def _take(self, msg: dict) -> tuple[int, bool]:
+        """The stream check and the ingest of one batch: (transitions ingested, whether its stream advanced)."""
+        actor, seq = str(msg["actor"]), int(msg["seq"])
+        verdict = self._next_in_stream(self.actors.get(actor), msg)
+        s = self.actors.get(actor)
+        if verdict == "duplicate":
+            s.duplicates += 1
+            self.duplicates += 1
+            return 0, False
+        if verdict == "out_of_order":
+            if s is not None:
+                s.out_of_order += 1
+            self.out_of_order += 1
+            return 0, False
         s.last_seq = seq
         if seq == 0:
             s.start_sent = msg.get("sent")
+        return self._ingest_batch(s, msg), True
 
+    def _ingest_batch(self, s: ActorStream, msg: dict) -> int:
+        """Validate and store the batch's transitions (a rejection is counted); returns how many."""
+        actor, seq = str(msg["actor"]), int(msg["seq"])
         try:
             batch = {k: msg[k] for k in _BATCH_FIELDS}
         except KeyError as exc:
@@ -245,7 +336,8 @@ class LearnerService:
         acted = versions[versions >= 0]  # -1: random action before the actor had any weights
         self.lag_sum += int(version * len(acted) - acted.sum())
         self.lag_count += len(acted)
-        self._forgive()
+        if not self._replaying:  # replay ingests without training between batches: no debt to forgive
+            self._forgive()
         return n
 
     def _forgive(self) -> None:
@@ -384,6 +476,8 @@ class LearnerService:
             "updates_per_s": round(self._rate, 3), "utd": self.config.utd,
             "weights_sent": self.weights_sent, "weights_version": self.last_weights_version,
             "gaps": self.gaps, "duplicates": self.duplicates, "restarts": self.restarts, "after_done": self.after_done,
+            "out_of_order": self.out_of_order, "replayed": self.replayed,
+            "journal": self.journal.stats() if self.journal is not None else None,
             "rejects": self.rejects.snapshot(), "rejected": self.rejects.total,
             "human": int(m["replay/human"]), "agent": int(m["replay/agent"]),
             "buffer": {"human": int(m["replay/human"]), "agent": int(m["replay/agent"]), "total": int(m["replay/total"])},
@@ -406,6 +500,7 @@ class LearnerService:
         return {
             "format": CHECKPOINT_FORMAT,
             "task": self.config.task,
+            "journal_position": self.journal_position,
             "config": dataclasses.asdict(self.config),
             "learner": self.learner.state_dict(),
             "actors": {a: dataclasses.asdict(s) for a, s in self.actors.items()},
@@ -413,7 +508,7 @@ class LearnerService:
                          "after_done": self.after_done, "skipped_updates": self.skipped_updates,
                          "lag_sum": self.lag_sum, "lag_count": self.lag_count, "weights_sent": self.weights_sent,
                          "last_weights_version": self.last_weights_version, "run_id": self.run_id,
-                         "last_human_env_step": self.last_human_env_step},
+                         "last_human_env_step": self.last_human_env_step, "out_of_order": self.out_of_order},
             "rejects": self.rejects.snapshot(),
         }
 
@@ -428,17 +523,94 @@ class LearnerService:
             setattr(self, name, value)
         for reason, count in state.get("rejects", {}).items():
             self.rejects.counts[reason] += int(count)
+        self.journal_position = int(state.get("journal_position", 0))
+        self._mark_all_durable()
 
     def checkpoint(self, path) -> Path:
-        """Write the state to `path` atomically (a temporary file, then os.replace)."""
+        """Write the state to `path` atomically and durably (a temporary file, fsync, os.replace, fsync
+        of the directory); with a journal, the segments the checkpoint now covers are then deleted."""
         import torch
+
+        from common.journal import fsync_dir
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(self.state_dict(), tmp)
+        with open(tmp, "wb") as f:
+            torch.save(self.state_dict(), f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        fsync_dir(path.parent)
+        if self.journal is not None:
+            self.journal.rotate()
+            self.journal.discard_through(self.journal_position)
+        self._mark_all_durable()
         return path
+
+    # ------------------------------------------------------------------ journal and acks
+
+    def open_journal(self, directory) -> int:
+        """Attach the journal in `directory` (cutting a torn tail) and replay its records after the
+        position the restored state covers through `on_transitions`; returns how many were replayed.
+        Call it after `restore` (or on a fresh learner: then every record is replayed)."""
+        from common.journal import Journal
+        from common.protocol import ProtocolError, decode
+
+        journal = Journal(directory, self.config.journal_sync_ms, self.config.journal_sync_records)
+        replayed = 0
+        self._replaying = True
+        try:
+            for record in journal.records(after=self.journal_position):
+                try:
+                    msg = decode("transitions", record.payload)
+                except ProtocolError as exc:  # CRC-checked, so written by another version: say so, go on
+                    self.rejects.reject("journal_record", f"position {record.position}: {exc}")
+                    continue
+                self.on_transitions(msg)
+                self.journal_position = record.position
+                replayed += 1
+        finally:
+            self._replaying = False
+        journal.forget_read_records()
+        if journal.last < self.journal_position:  # the journal is younger than the checkpoint
+            journal.continue_after(self.journal_position)
+            journal.discard_through(self.journal_position)
+        self.journal_position = journal.last
+        self.journal = journal
+        journal.sync()  # what was read may sit in the page cache only: on disk before it is acknowledged
+        self.replayed = replayed
+        self._mark_all_durable()
+        return replayed
+
+    def sync_journal(self, now: float | None = None, force: bool = False) -> bool:
+        """The group commit when due (or `force`): fsync the journal and mark its batches durable;
+        True if an acknowledged seq advanced."""
+        if self.journal is None or not (force or self.journal.sync_due(now)):
+            return False
+        durable = self.journal.sync()
+        advanced = False
+        while self._unsynced and self._unsynced[0][0] <= durable:
+            _, actor, incarnation, seq = self._unsynced.pop(0)
+            self.durable[actor] = (incarnation, seq)
+            advanced = True
+        return advanced
+
+    def _mark_all_durable(self) -> None:
+        """Everything ingested is durable (after a checkpoint, or a replayed journal)."""
+        self._unsynced.clear()
+        self.durable = {a: (s.incarnation or "", s.last_seq) for a, s in self.actors.items()}
+
+    def ack_message(self) -> dict:
+        """The `ack` message: per actor, the newest durable seq of its incarnation."""
+        return {"sent": wall_clock(), "learner": self.config.id, "run": self.run_id, "boot": self.boot_id,
+                "acks": {a: {"incarnation": inc, "seq": int(seq)} for a, (inc, seq) in self.durable.items()}}
+
+    def close_journal(self) -> None:
+        if self.journal is not None:
+            self.sync_journal(force=True)
+            self.journal.close()
+            self.journal = None
 
     def restore(self, path) -> None:
         """Load a `checkpoint()`; raises ValueError if it belongs to another task, method, seed or size."""

@@ -8,7 +8,11 @@ UTD ratio asks for in chunks of at most `--update-chunk` (so fresh data is inges
 chunks), broadcast weights at every multiple of `--weights-every` updates and once when training
 starts, publish stats every `--stats-every` s, checkpoint every `--checkpoint-every` s. When the
 ingested env steps reach `--steps` and no update is owed: final weights broadcast, checkpoint,
-exit 0. SIGINT/SIGTERM: checkpoint, exit 0. On start it resumes from `<run-dir>/learner.pt`.
+exit 0. SIGINT/SIGTERM: checkpoint, exit 0. On start it resumes from `<run-dir>/learner.pt` and
+replays the journal `<run-dir>/journal/` after it (docs/architecture.md, "Durability"): every batch
+taken from the inbox is journaled, fsynced in group commits (`--journal-sync-ms`,
+`--journal-sync-records`; at once when the loop goes idle), and `ack` messages on `P/learner/ack`
+name per actor the newest durable seq, after every commit that advanced one and every 0.5 s.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import sys
 import threading
@@ -65,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any other LearnerConfig field (VALUE parsed as JSON), repeatable")
     parser.add_argument("--update-chunk", type=int, default=16, help="updates between two drains of the inbox")
+    parser.add_argument("--journal-sync-ms", type=float, default=LearnerServiceConfig.journal_sync_ms,
+                        help="group commit: a journaled batch waits at most this many ms for its fsync")
+    parser.add_argument("--journal-sync-records", type=int, default=LearnerServiceConfig.journal_sync_records,
+                        help="group commit: fsync once this many journaled batches wait")
     parser.add_argument("--run-dir", default=_env("PROCTOR_LEARNER_RUN_DIR"),
                         help="learner.pt and learner_config.json (default runs/up-{task}-{method}-s{seed}/learner)")
     parser.add_argument("--id", default="0", help="liveliness id (P/alive/learner/{id})")
@@ -92,8 +101,24 @@ def config_from_args(args) -> LearnerServiceConfig:
         task=args.task, method=args.method, seed=args.seed, steps=args.steps, utd=args.utd,
         weights_every=args.weights_every, checkpoint_every=args.checkpoint_every, stats_every=args.stats_every,
         learning_starts=args.learning_starts, max_update_debt=args.max_update_debt, flow_slack=args.flow_slack, run_dir=args.run_dir,
-        id=args.id, learner=overrides,
+        id=args.id, learner=overrides, journal_sync_ms=args.journal_sync_ms,
+        journal_sync_records=args.journal_sync_records,
     ).resolved()
+
+
+def open_journal(service: LearnerService, directory: Path) -> bool:
+    """Attach and replay the journal (after the checkpoint); False, with the reason printed, if unreadable."""
+    from common.journal import JournalError
+
+    try:
+        replayed = service.open_journal(directory)
+    except (JournalError, OSError) as exc:
+        print(f"[learner] cannot read the journal {directory}: {exc}", file=sys.stderr)
+        return False
+    j = service.journal
+    print(f"[learner] journal {directory}: replayed {replayed} batches, last position {j.last}"
+          f" (torn tail cut: {j.torn_bytes} bytes); env_steps {service.env_steps}", flush=True)
+    return True
 
 
 def run(args, stop: threading.Event | None = None) -> int:
@@ -121,6 +146,8 @@ def run(args, stop: threading.Event | None = None) -> int:
             return 2
         print(f"[learner] resumed from {ckpt}: env_steps {service.env_steps}, version {service.learner.policy_version}",
               flush=True)
+    if not open_journal(service, run_dir / "journal"):
+        return 2
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     resolved = {"learner": dataclasses.asdict(cfg), "transport": {"router": tc.router, "prefix": tc.prefix}}
     print("[learner] config " + json.dumps(resolved), flush=True)
@@ -176,6 +203,13 @@ def run(args, stop: threading.Event | None = None) -> int:
                                                 reliability=zenoh.Reliability.RELIABLE)
         stats_pub = session.declare_publisher(K.learner_stats, congestion_control=zenoh.CongestionControl.DROP)
         flow_pub = session.declare_publisher(K.flow, congestion_control=zenoh.CongestionControl.DROP, express=True)
+        ack_pub = session.declare_publisher(K.ack, congestion_control=zenoh.CongestionControl.DROP, express=True)
+        last_ack = [-1.0]
+
+        def commit_and_ack(now: float, force: bool = False) -> None:  # group commit, then say what is durable
+            if service.sync_journal(now, force) or now - last_ack[0] >= cfg.ack_every:
+                ack_pub.put(encode("ack", service.ack_message()))
+                last_ack[0] = now
         last_flow: list = [None, 0.0]
 
         def publish_flow(now: float) -> None:  # on change, else every FLOW_PERIOD
@@ -216,6 +250,7 @@ def run(args, stop: threading.Event | None = None) -> int:
                         learn_in_lock_step(inbox.popleft())
                     else:
                         service.on_transitions(inbox.popleft())
+                commit_and_ack(time.monotonic())
                 owed = service.updates_due()
                 if service.train(time.monotonic(), args.update_chunk):
                     broadcast()  # a weights boundary, or training has started (actors leave random actions)
@@ -226,18 +261,21 @@ def run(args, stop: threading.Event | None = None) -> int:
                     next_stats = now + cfg.stats_every
                 if now >= next_ckpt:
                     save()
+                    last_ack[0] = -math.inf  # the checkpoint made everything durable: say so at once
                     next_ckpt = time.monotonic() + cfg.checkpoint_every
                 if service.finished:
                     finished = True
                     break
                 if not owed and not inbox:
+                    commit_and_ack(time.monotonic(), force=True)  # idle: nothing to group with
                     wake.wait(0.05)
             if finished:
                 publish_flow(time.monotonic())  # done: actors stop taking agent steps
                 if service.last_weights_version != service.learner.policy_version:
                     broadcast()  # the final weights (versions stay strictly increasing: no repeat)
                 print(f"[learner] done: {service.env_steps} env steps, {service.learner.updates} updates", flush=True)
-            save()
+            save()  # covers every batch taken: acknowledge them all
+            commit_and_ack(time.monotonic(), force=True)
             stats_pub.put(encode("learner_stats", service.stats_message(time.monotonic())))
             if finished and args.linger > 0:
                 stop.wait(args.linger)  # let the final weights reach subscribers; the queryable still answers
@@ -246,6 +284,7 @@ def run(args, stop: threading.Event | None = None) -> int:
             queryable.undeclare()
             token.undeclare()
             restore_signals()
+            service.close_journal()
     (run_dir / "summary.json").write_text(json.dumps(service.summary_fields(), indent=2) + "\n")
     print("[learner] stats " + json.dumps(service.stats()), flush=True)
     return 0
