@@ -201,9 +201,9 @@ class SerialRun:
         if not self.can_checkpoint():
             raise RuntimeError("the serial run can only be checkpointed at an episode start with no lease held")
         return {
-            "actor": actor_state(self.actor),
+            "actor": self.actor.state_dict(),
             "supervisor": self.supervisor.durable_state(),
-            "oracle": oracle_state(self.oracle) if self.oracle is not None else None,
+            "oracle": self.oracle.state_dict() if self.oracle is not None else None,
             "learner": self.learner.state_dict(),
             "rows": list(self.rows), "events": list(self.events),
             "counters": {"train_episodes": self.train_episodes,
@@ -211,10 +211,10 @@ class SerialRun:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        load_actor_state(self.actor, state["actor"])
-        self.supervisor._load_snapshot(state["supervisor"])
+        self.actor.load_state_dict(state["actor"])
+        self.supervisor.load_durable_state(state["supervisor"])
         if self.oracle is not None:
-            load_oracle_state(self.oracle, state["oracle"])
+            self.oracle.load_state_dict(state["oracle"])
         self.learner.load_state_dict(state["learner"])
         self.rows, self.events = list(state["rows"]), list(state["events"])
         for name, value in state["counters"].items():
@@ -224,65 +224,3 @@ class SerialRun:
     def close(self) -> None:
         self.actor.close()
         self.supervisor.close()
-
-
-# ---------------------------------------------------------------------- core states
-# What a serial checkpoint needs of the actor and the oracle at an episode start with no lease.
-
-#: ActorCore attributes not saved as they are: rebuilt (env, cfg), or saved their own way
-_ACTOR_SKIP = {"env", "cfg", "policy", "rng", "rejects", "stats", "_wall", "obs", "last_info", "step",
-               "episode_return", "_rows", "_row_times"}
-
-
-def actor_state(actor) -> dict:
-    """The actor's counters, control state, random streams and loaded policy (no transitions may wait)."""
-    import copy
-
-    if actor._rows:
-        raise RuntimeError("the actor's outbox must be drained before a checkpoint")
-    plain = {k: copy.deepcopy(v) for k, v in vars(actor).items() if k not in _ACTOR_SKIP}
-    policy = None
-    if actor.policy is not None:
-        policy = {"weights": {k: v.detach().numpy().copy() for k, v in actor.policy.actor.state_dict().items()},
-                  "hidden": list(actor.policy.actor.hidden), "gen": actor.policy._gen.get_state()}
-    return {"plain": plain, "rng": actor.rng.bit_generator.state, "stats": dict(actor.stats),
-            "rejects": actor.rejects.snapshot(), "policy": policy}
-
-
-def load_actor_state(actor, state: dict) -> None:
-    from common.learner import Policy
-
-    for k, v in state["plain"].items():
-        setattr(actor, k, v)
-    actor.rng.bit_generator.state = state["rng"]
-    actor.stats.clear()
-    actor.stats.update(state["stats"])
-    for reason, n in state["rejects"].items():
-        actor.rejects.counts[reason] += n
-    p = state["policy"]
-    if p is not None:
-        actor.policy = Policy(actor.obs_dim, actor.act_dim, tuple(p["hidden"]), seed=actor.seed)
-        actor.policy.load_weights(p["weights"])
-        actor.policy._gen.set_state(p["gen"])
-    actor._begin_episode()  # the env at the start of the saved episode (resets are seeded per episode)
-
-
-def oracle_state(oracle) -> dict:
-    import copy
-
-    tracks = {}
-    for actor, tr in oracle.tracks.items():
-        fields = {k: copy.deepcopy(v) for k, v in vars(tr).items() if k != "operator"}
-        tracks[actor] = {"fields": fields, "operator_rng": tr.operator.rng.bit_generator.state}
-    counters = {k: getattr(oracle, k) for k in ("takeovers", "refusals", "releases", "resent", "ignored")}
-    return {"tracks": tracks, "counters": counters}
-
-
-def load_oracle_state(oracle, state: dict) -> None:
-    for actor, saved in state["tracks"].items():
-        tr = oracle._track(actor)
-        for k, v in saved["fields"].items():
-            setattr(tr, k, v)
-        tr.operator.rng.bit_generator.state = saved["operator_rng"]
-    for k, v in state["counters"].items():
-        setattr(oracle, k, v)

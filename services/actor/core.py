@@ -646,5 +646,43 @@ class ActorCore:
         self._last_frame_step, self._last_frame_time = self.env_steps, now
         return msg
 
+    # ------------------------------------------------------------------ checkpoints
+    #: attributes not saved as they are: rebuilt (env, cfg), or saved their own way
+    _STATE_SKIP = frozenset({"env", "cfg", "policy", "rng", "rejects", "stats", "_wall", "obs", "last_info", "step",
+                             "episode_return", "_rows", "_row_times"})
+
+    def state_dict(self) -> dict:
+        """Counters, control state, random streams and loaded policy, at an episode start with the
+        outbox drained (what a serial checkpoint needs; `load_state_dict` restores it)."""
+        import copy
+
+        if self._rows:
+            raise RuntimeError("the actor's outbox must be drained before a checkpoint")
+        plain = {k: copy.deepcopy(v) for k, v in vars(self).items() if k not in self._STATE_SKIP}
+        policy = None
+        if self.policy is not None:
+            policy = {"weights": {k: v.detach().numpy().copy() for k, v in self.policy.actor.state_dict().items()},
+                      "hidden": list(self.policy.actor.hidden), "gen": self.policy._gen.get_state()}
+        return {"plain": plain, "rng": self.rng.bit_generator.state, "stats": dict(self.stats),
+                "rejects": self.rejects.snapshot(), "policy": policy}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a `state_dict()`; the env restarts the saved episode (resets are seeded per episode)."""
+        from common.learner import Policy
+
+        for k, v in state["plain"].items():
+            setattr(self, k, v)
+        self.rng.bit_generator.state = state["rng"]
+        self.stats.clear()
+        self.stats.update(state["stats"])
+        for reason, n in state["rejects"].items():
+            self.rejects.counts[reason] += n
+        p = state["policy"]
+        if p is not None:
+            self.policy = Policy(self.obs_dim, self.act_dim, tuple(p["hidden"]), seed=self.seed)
+            self.policy.load_weights(p["weights"])
+            self.policy._gen.set_state(p["gen"])
+        self._begin_episode()
+
     def close(self) -> None:
         self.env.close()

@@ -340,7 +340,7 @@ class Supervisor:
         if j.snapshot is None and not j.events:
             return None
         if j.snapshot is not None:
-            self._load_snapshot(j.snapshot)
+            self.load_durable_state(j.snapshot)
         else:  # a log written before the snapshots existed: what it says
             self._load_log_totals(j.events)
         self._apply_log(j.events)
@@ -361,7 +361,8 @@ class Supervisor:
         self._save(None)
         return self.restored
 
-    def _load_snapshot(self, snap: dict) -> None:
+    def load_durable_state(self, snap: dict) -> None:
+        """Take the counters, epochs and leases of a `durable_state()` snapshot."""
         self.used = int(snap["used"])
         for k, v in snap.get("used_by_kind", {}).items():
             self.used_by_kind[k] = int(v)

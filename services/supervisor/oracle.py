@@ -234,6 +234,27 @@ class SafetyOracle:
             tr = self.tracks[actor] = _Track(make_operator(self.task, self.quality, seed))
         return tr
 
+    def state_dict(self) -> dict:
+        """Each actor's track (with its operator's random stream) and the counters."""
+        import copy
+
+        tracks = {}
+        for actor, tr in self.tracks.items():
+            fields = {k: copy.deepcopy(v) for k, v in vars(tr).items() if k != "operator"}
+            tracks[actor] = {"fields": fields, "operator_rng": tr.operator.rng.bit_generator.state}
+        counters = {k: getattr(self, k) for k in ("takeovers", "refusals", "releases", "resent", "ignored")}
+        return {"tracks": tracks, "counters": counters}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a `state_dict()`."""
+        for actor, saved in state["tracks"].items():
+            tr = self._track(actor)
+            for k, v in saved["fields"].items():
+                setattr(tr, k, v)
+            tr.operator.rng.bit_generator.state = saved["operator_rng"]
+        for k, v in state["counters"].items():
+            setattr(self, k, v)
+
     def stats(self) -> dict:
         return {"takeovers": self.takeovers, "refusals": self.refusals, "releases": self.releases,
                 "resent": self.resent, "ignored": self.ignored, "active": sorted(a for a, t in self.tracks.items() if t.active)}

@@ -473,3 +473,29 @@ def test_a_new_viewer_gets_the_current_image_while_the_actor_does_not_step():
     core.set_frame_audience(False)
     core.set_frame_audience(True)
     assert core.frame_due(5.0)
+
+
+def test_state_dict_restores_the_next_episode_exactly():
+    """A core restored from `state_dict()` at an episode start steps the same transitions as the original."""
+    original = make_core(episode_steps=20)
+    for i in range(20):  # one whole episode: the next tick starts episode 2
+        assert original.tick(0.001 * i)
+    original.drain(1.0, force=True)
+    assert original.step == 0
+    state = original.state_dict()
+    restored = make_core(episode_steps=20)
+    restored.load_state_dict(state)
+    for core in (original, restored):
+        for i in range(25):
+            assert core.tick(2.0 + 0.001 * i)
+    a, b = transitions(original), transitions(restored)
+    assert original.env_steps == restored.env_steps == 45
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_state_dict_refuses_waiting_transitions():
+    core = make_core()
+    core.tick(0.0)
+    with pytest.raises(RuntimeError, match="drained"):
+        core.state_dict()

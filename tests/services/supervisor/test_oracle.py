@@ -241,3 +241,18 @@ def test_oracle_lease_running_when_the_window_closes_ends_and_none_starts_after(
     assert actor.mode == "agent" and actor.epoch > events[-1]["epoch"]
     assert not sup.oracle_allowed() and sup.oracle_stop_reason().startswith("intervention window closed")
     assert sup.lease("a0") is None
+
+
+def test_oracle_state_dict_restores_tracks_and_the_operators_random_stream():
+    """An oracle restored from `state_dict()` mid-run has the same tracks, counters and operator random streams."""
+    sup = Supervisor(SupervisorConfig(budget=400, total_steps=800, window=1.0))
+    oracle = SafetyOracle("active_track", sup.schedule, seed=0)
+    actor = run(LoopbackActor(ActiveTrackEnv(), seed=1), 300, sup, oracle)
+    assert oracle.takeovers >= 1
+    restored = SafetyOracle("active_track", sup.schedule, seed=99)  # another seed: the state must win
+    restored.load_state_dict(oracle.state_dict())
+    assert restored.stats() == oracle.stats()
+    st = actor.state()
+    for tr_a, tr_b in zip(oracle.tracks.values(), restored.tracks.values()):
+        assert tr_a.operator.rng.random() == tr_b.operator.rng.random()
+    assert set(restored.tracks) == set(oracle.tracks) == {st["actor"]}
