@@ -19,6 +19,10 @@ from typing import Callable
 #: The learning methods (common.learner): plain SAC and the three human-guided ones.
 METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
 
+#: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an
+#: actor a person drives or watches, and the logical clock of the serial and lock-step topologies
+CONTROL_PERIOD = 0.05
+
 
 @dataclass(frozen=True)
 class TaskSpec:

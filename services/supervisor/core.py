@@ -42,6 +42,7 @@ from pathlib import Path
 
 from common.interventions import InterventionSchedule
 from common.protocol import LEASE_KINDS
+from common.tasks import task_spec
 from common.transport import RejectCounter
 
 #: Station id of the safety oracle (reserved: network requests may not use it).
@@ -62,6 +63,10 @@ END_EVENTS = ("released", "preempted", "expired", "end")
 log = logging.getLogger("proctor.supervisor")
 
 
+#: the task whose protocol gives SupervisorConfig's defaults (the service resolves its own task's)
+_DEFAULT_TASK = task_spec("active_track")
+
+
 @dataclass
 class SupervisorConfig:
     """The supervisor of one deployment. Environment: PROCTOR_ROUTER, PROCTOR_PREFIX (transport)."""
@@ -70,9 +75,9 @@ class SupervisorConfig:
     """lease duration in seconds; stations renew with heartbeats every ttl/4"""
     actors: tuple[str, ...] | None = None
     """expected actor ids (optional): known from the start; when set, other actors are refused"""
-    budget: int = 500
+    budget: int = _DEFAULT_TASK.budget
     """intervention steps the oracle may spend (humans are never refused; their steps count too)"""
-    total_steps: int = 10_000
+    total_steps: int = _DEFAULT_TASK.steps
     """env steps of the whole run (all actors), the horizon of the intervention schedule"""
     window: float = 0.5
     """fraction of total_steps within which the budget is spent (the schedule's window)"""

@@ -24,11 +24,12 @@ import signal
 import threading
 import time
 from collections import deque
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from common.protocol import Keys, ProtocolError, decode, encode
-from common.tasks import METHODS, TASK_NAMES, task_spec
+from common.config import Option, add_options, option_values
+from common.tasks import CONTROL_PERIOD, METHODS, TASK_NAMES, task_spec
 from common.transport import RejectCounter, TransportConfig, open_session
 from services.supervisor.core import RESERVED_STATIONS, Supervisor, SupervisorConfig
 from services.supervisor.node import sync_message
@@ -39,53 +40,64 @@ log = logging.getLogger("proctor.supervisor")
 MAX_QUEUED_STATES = 10_000
 
 
-def _csv(text: str | None) -> tuple[str, ...] | None:
-    if text is None:
-        return None
-    items = tuple(s.strip() for s in text.split(",") if s.strip())
-    return items or None
+@dataclass
+class SupervisorOptions:
+    """What `proctor supervisor` runs around the core (SupervisorConfig): the oracle, the budget's
+    task defaults and the loop."""
+
+    id: str = "main"
+    """supervisor id for the liveliness token P/alive/supervisor/{id}"""
+    task: str = "active_track"
+    """the oracle's task (trigger and scripted operator); with the method it gives the budget, run length and demonstration"""
+    method: str = "gail_sac"
+    """the learner's method: plain sac gets no interventions (budget 0 whatever the budget says)"""
+    budget: int | None = None
+    """oracle intervention steps (none: the task's; always 0 for sac)"""
+    total_steps: int | None = None
+    """env steps of the run, all actors (none: the task's)"""
+    demo_steps: int | None = None
+    """initial full demonstration by the oracle (none: the task's; always 0 for sac)"""
+    oracle: bool = True
+    """run the safety oracle (station 'oracle')"""
+    seed: int = 0
+    """the oracle's operator seed"""
+    rate: float = 200.0
+    """main loop rate (Hz)"""
+    sync: bool = False
+    """lock-step mode: answer every state in order on the logical clock, then a sync message naming it"""
+    period: float = CONTROL_PERIOD
+    """lock-step mode: the logical clock's seconds per env step (the control period)"""
+
+
+SERVICE_OPTIONS = (
+    Option("id"), Option("task", env="PROCTOR_TASK", choices=TASK_NAMES),
+    Option("method", env="PROCTOR_METHOD", choices=METHODS), Option("budget", env="PROCTOR_BUDGET"),
+    Option("total_steps", env="PROCTOR_STEPS"), Option("demo_steps", env="PROCTOR_DEMO_STEPS"), Option("oracle"),
+    Option("seed", env="PROCTOR_SEED"), Option("rate"), Option("sync", env="PROCTOR_SYNC"), Option("period"),
+)
+CORE_OPTIONS = (Option("ttl"), Option("window"), Option("stations"), Option("actors"), Option("run_dir"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
     parser.add_argument("--prefix", help="key-expression prefix (default $PROCTOR_PREFIX or proctor)")
-    parser.add_argument("--id", default="main", help="supervisor id for the liveliness token")
-    parser.add_argument("--ttl", type=float, default=1.0, help="lease duration in seconds (stations heartbeat every ttl/4)")
-    parser.add_argument("--task", choices=TASK_NAMES, default="active_track",
-                        help="the oracle's task (trigger and scripted operator)")
-    parser.add_argument("--method", choices=METHODS, default="gail_sac",
-                        help="the learner's method: plain sac gets no interventions (budget 0 whatever --budget says)")
-    parser.add_argument("--budget", type=int, help="oracle intervention steps (default 500 / 1,000 by task; 0 for sac)")
-    parser.add_argument("--total-steps", type=int, help="env steps of the run, all actors (default 10,000 / 40,000)")
-    parser.add_argument("--demo-steps", type=int,
-                        help="initial full demonstration by the oracle (default: the task's, 0 / 200; 0 for sac)")
-    parser.add_argument("--window", type=float, default=0.5, help="fraction of the run in which the budget is spent")
-    parser.add_argument("--oracle", action=argparse.BooleanOptionalAction, default=True,
-                        help="run the safety oracle (station 'oracle')")
-    parser.add_argument("--stations", help="comma-separated allow-list of station ids (default: any)")
-    parser.add_argument("--actors", help="comma-separated expected actor ids (default: any, learnt from states)")
-    parser.add_argument("--run-dir", help="directory of the durable state (supervisor-state.jsonl, interventions.jsonl) "
-                                          "and config.json; restored from there on start")
-    parser.add_argument("--rate", type=float, default=200.0, help="main loop rate (Hz)")
-    parser.add_argument("--seed", type=int, default=int(os.environ.get("PROCTOR_SEED") or 0),
-                        help="the oracle's operator seed (env PROCTOR_SEED; 0)")
-    parser.add_argument("--sync", action="store_true", default=os.environ.get("PROCTOR_SYNC", "") in ("1", "true"),
-                        help="lock-step mode: answer every state in order on the logical clock, then a sync "
-                             "message naming it (env PROCTOR_SYNC)")
-    parser.add_argument("--period", type=float, default=0.05,
-                        help="lock-step mode: the logical clock's seconds per env step (the control period, 0.05)")
+    add_options(parser, SupervisorOptions, SERVICE_OPTIONS)
+    add_options(parser, SupervisorConfig, CORE_OPTIONS)
     return parser
 
 
+def options_from_args(args) -> SupervisorOptions:
+    return SupervisorOptions(**option_values(args, SERVICE_OPTIONS))
+
+
 def config_from_args(args) -> tuple[SupervisorConfig, TransportConfig]:
-    spec = task_spec(args.task)
-    budget, total = spec.budget, spec.steps
+    opts = options_from_args(args)
+    spec = task_spec(opts.task)
     cfg = SupervisorConfig(
-        ttl=args.ttl, actors=_csv(args.actors),
-        budget=task_spec(args.task).budget_for(args.method, budget if args.budget is None else args.budget),
-        total_steps=total if args.total_steps is None else args.total_steps,
-        window=args.window, stations=_csv(args.stations), run_dir=args.run_dir,
-        demo_steps=task_spec(args.task).demo_steps_for(args.method, args.demo_steps))
+        **option_values(args, CORE_OPTIONS),
+        budget=spec.budget_for(opts.method, opts.budget),
+        total_steps=spec.steps if opts.total_steps is None else opts.total_steps,
+        demo_steps=spec.demo_steps_for(opts.method, opts.demo_steps))
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     return cfg, tc
 
@@ -95,7 +107,7 @@ class SupervisorService:
 
     def __init__(self, cfg: SupervisorConfig, tc: TransportConfig, task: str = "active_track",
                  oracle: bool = True, ident: str = "main", rate: float = 200.0, seed: int | None = None,
-                 sync: bool = False, period: float = 0.05):
+                 sync: bool = False, period: float = CONTROL_PERIOD):
         self.cfg, self.tc, self.task, self.ident = cfg, tc, task, ident
         self.sync, self.period_logical = sync, period
         self.period = 1.0 / max(rate, 1.0)
