@@ -72,7 +72,8 @@ class SerialRun:
         self.keys = K = Keys()
         self.bus = bus = InProcessBus(trust=("weights",))
         self.now = 0.0
-        self.actor = ActorCore(ActorConfig(actor_id=ACTOR_ID, task=spec.name, seed=cfg.seed, batch_size=1))
+        self.actor = ActorCore(ActorConfig(actor_id=ACTOR_ID, task=spec.name, seed=cfg.seed, batch_size=1,
+                                           keep_until_acked=False))  # nobody acknowledges here: hold nothing
         self.supervisor = Supervisor(SupervisorConfig(budget=cfg.budget, total_steps=cfg.steps, actors=(ACTOR_ID,),
                                                       demo_steps=cfg.demo_steps))
         self.oracle = None

@@ -42,9 +42,18 @@ Control (docs/architecture.md, "Control of an actor")
   `human = True` exactly for steps driven by a station command (Eq. 8) and `policy_version` = the
   version of the weights loaded at that step (-1 before any).
 
-Batching: transitions accumulate in an outbox; `drain(now)` returns full batches of `batch_size`
-and, once the oldest waiting transition is `max_batch_latency` old, the rest as a smaller batch.
-Batches are numbered per actor from 0 (`seq`).
+Batching: transitions accumulate in a pending list; `drain(now)` returns full batches of
+`batch_size` and, once the oldest waiting transition is `max_batch_latency` old, the rest as a
+smaller batch; a human step is cut into a batch at once (each costs a surgeon's time: it is made
+durable and sent without waiting). Batches are numbered per actor (`seq`) and name the actor's
+`incarnation` and `oldest_unacked`.
+
+Zero loss (docs/architecture.md, "Durability"): every batch is held in the `Outbox`
+(services/actor/outbox.py; with `run_dir`, journaled and fsynced before it counts as produced and
+is sent) until the learner's `ack` names its seq. `drain` resends every held batch, in seq order,
+when the acks come from a new learner process (`run`/`boot`), when `request_resend()` was called
+(the learner's liveliness token came back), when the actor restarted with batches on disk, or
+when acks were heard but none progressed for `resend_interval` seconds while batches wait.
 """
 from __future__ import annotations
 
@@ -115,6 +124,14 @@ class ActorConfig:
     actor concludes that none runs and goes on alone"""
     flow_timeout: float = 2.0
     """with flow control: seconds without a flow message after which agent steps stop"""
+    run_dir: str | None = None
+    """where the actor keeps its stream durably (outbox journal: next seq, incarnation, produced
+    counters, unacknowledged batches); None: in memory only (a new stream at every start)"""
+    keep_until_acked: bool = True
+    """hold every batch until the learner acknowledges it, and resend it to a restarted learner
+    (False: send and forget, for a topology where nobody acknowledges: the serial one)"""
+    resend_interval: float = 2.0
+    """seconds without ack progress, while batches wait, after which they are all resent"""
 
     def __post_init__(self):
         if not self.actor_id or "/" in self.actor_id or "*" in self.actor_id or len(self.actor_id) > 128:
@@ -144,6 +161,8 @@ class ActorConfig:
             raise ValueError(f"state_rate_hz must be positive, got {self.state_rate_hz}")
         if self.episode_steps is not None and self.episode_steps < 1:
             raise ValueError(f"episode_steps must be >= 1 or None, got {self.episode_steps}")
+        if not (math.isfinite(self.resend_interval) and self.resend_interval > 0):
+            raise ValueError(f"resend_interval must be a positive number of seconds, got {self.resend_interval}")
 
 
 def short_task(task: str) -> str:
@@ -225,10 +244,21 @@ class ActorCore:
         self.last_info: dict = {}
         self.last_human = False  # whether the latest step was a human one
 
-        # outbox
+        # outbox: pending rows, then batches held until acknowledged (services/actor/outbox.py)
+        from services.actor.outbox import Outbox
+
         self._rows: list[tuple] = []
         self._row_times: list[float] = []
-        self.batch_seq = 0
+        self.outbox = Outbox(cfg.run_dir, keep=cfg.keep_until_acked)
+        self.incarnation = self.outbox.incarnation
+        self.batch_seq = self.outbox.next_seq
+        self.learner_key: tuple[str, str] | None = None
+        """(run, boot) of the learner whose acks came last"""
+        self.acks_heard = False
+        self._resend_due = bool(self.outbox.held)  # restarted with batches on disk: they go again first
+        self._ack_progress_at = -math.inf
+        self._resent_at = -math.inf
+        self._held_since: float | None = None
         self.state_seq = 0
         self.frame_seq = 0
         self._last_frame_step: int | None = None
@@ -545,13 +575,60 @@ class ActorCore:
     # ------------------------------------------------------------------ outgoing messages
 
     def drain(self, now: float, force: bool = False) -> list[dict]:
-        """`transitions` messages ready to send: full batches, plus the rest once it is old enough."""
-        out = []
+        """`transitions` messages to send, in seq order: new batches (full ones, the rest once it is
+        old enough or ends in a human step), made durable first; and, when a resend is due (see the
+        module docstring), every batch held before them."""
+        new = []
         while len(self._rows) >= self.cfg.batch_size:
-            out.append(self._batch(self.cfg.batch_size))
-        if self._rows and (force or now - self._row_times[0] >= self.cfg.max_batch_latency):
-            out.append(self._batch(len(self._rows)))
-        return out
+            new.append(self._batch(self.cfg.batch_size))
+        if self._rows and (force or self.last_human or now - self._row_times[0] >= self.cfg.max_batch_latency):
+            new.append(self._batch(len(self._rows)))
+        held_before = bool(self.outbox.held)
+        self.outbox.produce(new)
+        if self.outbox.held and not held_before:
+            self._held_since = now
+        if self._resend_is_due(now):
+            self._resend_due = False
+            self._resent_at = now
+            old = [m for seq, m in self.outbox.held.items() if not new or seq < new[0]["seq"]]
+            self.stats["resent_batches"] += len(old)
+            new = old + new
+        oldest = self.outbox.oldest_unacked
+        return [{**m, "oldest_unacked": min(oldest, int(m["seq"]))} for m in new]
+
+    def _resend_is_due(self, now: float) -> bool:
+        if not self.outbox.held:
+            self._resend_due = False
+            return False
+        if self._resend_due:
+            return True
+        quiet_since = max(self._ack_progress_at, self._resent_at, self._held_since or -math.inf)
+        return self.acks_heard and now - quiet_since >= self.cfg.resend_interval
+
+    def on_ack(self, msg: dict, now: float) -> int:
+        """A decoded `ack`: drop the held batches it covers (of this incarnation); a new learner
+        process (`run`, `boot`) makes the rest due for a resend. Returns how many batches went."""
+        key = (msg["run"], msg["boot"])
+        if self.learner_key is not None and key != self.learner_key:
+            self._resend_due = True
+            self.stats["learner_restarts_seen"] += 1
+        self.learner_key, self.acks_heard = key, True
+        mine = msg["acks"].get(self.cfg.actor_id)
+        if mine is None or mine["incarnation"] != self.incarnation:
+            return 0
+        gone = self.outbox.ack(int(mine["seq"]))
+        if gone:
+            self._ack_progress_at = now
+            self._held_since = now if self.outbox.held else None
+        return gone
+
+    def request_resend(self) -> None:
+        """Resend every held batch at the next `drain` (e.g. the learner's liveliness token came back)."""
+        self._resend_due = bool(self.outbox.held)
+
+    @property
+    def unacked_batches(self) -> int:
+        return len(self.outbox.held)
 
     def batch_wait(self, now: float) -> float | None:
         """Seconds until the outbox's partial batch is due, None if empty."""
@@ -563,14 +640,15 @@ class ActorCore:
         rows, self._rows = self._rows[:n], self._rows[n:]
         self._row_times = self._row_times[n:]
         obs, action, reward, next_obs, term, trunc, human, version = zip(*rows)
+        seq = self.outbox.take_seq()
         msg = {
-            "actor": self.cfg.actor_id, "seq": self.batch_seq, "sent": self._wall(),
+            "actor": self.cfg.actor_id, "seq": seq, "sent": self._wall(), "incarnation": self.incarnation,
             "obs": np.stack(obs).astype(np.float32), "action": np.stack(action).astype(np.float32),
             "reward": np.asarray(reward, np.float32), "next_obs": np.stack(next_obs).astype(np.float32),
             "terminated": np.asarray(term, bool), "truncated": np.asarray(trunc, bool),
             "human": np.asarray(human, bool), "policy_version": np.asarray(version, np.int64),
         }
-        self.batch_seq += 1
+        self.batch_seq = self.outbox.next_seq
         return msg
 
     def state_message(self, now: float) -> dict:
@@ -581,6 +659,9 @@ class ActorCore:
             "rejects": self.rejects.snapshot(),
             "stats": dict(self.stats),
             "human_steps": self.human_steps,
+            "transitions_produced": self.outbox.transitions_produced,
+            "human_produced": self.outbox.human_produced,
+            "unacked_batches": len(self.outbox.held),
             "deadline": self.cfg.deadline,
             "episode_return": self.episode_return,
             "last_episode": dict(self.last_episode),
@@ -685,4 +766,5 @@ class ActorCore:
         self._begin_episode()
 
     def close(self) -> None:
+        self.outbox.close()
         self.env.close()

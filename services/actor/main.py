@@ -89,6 +89,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "answered by the learner, on a logical clock (reproduces proctor train; env PROCTOR_SYNC)")
     parser.add_argument("--policy-before-weights", action="store_true",
                         help="act with the untrained network until weights arrive (default: random actions)")
+    parser.add_argument("--run-dir", default=env.get("PROCTOR_ACTOR_RUN_DIR") or None,
+                        help="keep the stream durably here (next seq, incarnation, produced counters, unacknowledged "
+                             "batches): a restarted actor resends and continues (env PROCTOR_ACTOR_RUN_DIR)")
+    parser.add_argument("--resend-interval", type=float, default=ActorConfig.resend_interval,
+                        help="seconds without ack progress, while batches wait, before they are all resent "
+                             f"({ActorConfig.resend_interval})")
 
 
 def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
@@ -99,6 +105,7 @@ def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
         max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
         random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
         episode_steps=args.episode_steps, flow_control=args.flow_control,
+        run_dir=args.run_dir, resend_interval=args.resend_interval,
     )
     return cfg, TransportConfig.from_env(router=args.router, prefix=args.prefix)
 
@@ -172,6 +179,8 @@ class ActorService:
             weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
             if cfg.flow_control:
                 session.declare_subscriber(k.flow, lambda s: self._inbox.put(("flow", s.payload.to_bytes())))
+            session.declare_subscriber(k.ack, lambda s: self._inbox.put(("ack", s.payload.to_bytes())))
+            session.liveliness().declare_subscriber(k.alive("learner", "*"), self._on_learner_token, history=True)
             pubs = {
                 "transitions": session.declare_publisher(
                     k.transitions(me), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -206,6 +215,8 @@ class ActorService:
         self.summary = {
             "actor": me, "env_steps": core.env_steps, "human_steps": core.human_steps, "episodes": core.episode,
             "batches": core.batch_seq, "policy_version": core.policy_version,
+            "transitions_produced": core.outbox.transitions_produced, "human_produced": core.outbox.human_produced,
+            "unacked_batches": core.unacked_batches, "incarnation": core.incarnation,
             "rejects": core.rejects.snapshot(), "stats": dict(core.stats),
         }
         print("[actor] done " + json.dumps(self.summary), flush=True)
@@ -311,6 +322,13 @@ class ActorService:
         station = str(sample.key_expr).rsplit("/", 1)[-1]
         self._inbox.put(("watch", (station, sample.kind == zenoh.SampleKind.PUT)))
 
+    def _on_learner_token(self, sample) -> None:
+        """Liveliness callback on P/alive/learner/*: a learner (back) up: only queues."""
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._inbox.put(("learner_alive", b""))
+
     def _wait(self, core: ActorCore, timeout: float) -> None:
         """Sleep up to `timeout`, waking for the first control/cmd (handled at once)."""
         try:
@@ -356,6 +374,13 @@ class ActorService:
                 core.on_flow(decode("flow", payload), now)
             except ProtocolError as exc:
                 core.rejects.reject("malformed_flow", str(exc))
+        elif kind == "ack":
+            try:
+                core.on_ack(decode("ack", payload), now)
+            except ProtocolError as exc:
+                core.rejects.reject("malformed_ack", str(exc))
+        elif kind == "learner_alive":
+            core.request_resend()
         elif kind == "sync":
             try:
                 msg = decode("sync", payload)
