@@ -202,6 +202,11 @@ class Journal:
         now = self._clock() if now is None else now
         return self._unsynced >= self.sync_records or (now - self._oldest_unsynced) * 1000.0 >= self.sync_ms
 
+    def flush(self) -> None:
+        """Hand what was appended to the OS (it survives the process being killed, not a power loss)."""
+        if self._file is not None:
+            self._file.flush()
+
     def sync(self) -> int:
         """Flush and fsync what was appended; returns `durable`, the newest durable position."""
         if self._file is not None and (self._unsynced or self._needs_sync):

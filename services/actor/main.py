@@ -50,6 +50,8 @@ STATE_IDLE_PERIOD = 0.1
 SYNC_PERIOD = 0.05
 #: longest sleep of the main loop (it also polls the weights channel)
 MAX_WAIT = 0.05
+#: a clean stop waits at most this many seconds for the acks of the batches it holds
+ACK_LINGER = 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -207,6 +209,7 @@ class ActorService:
                 try:  # flush: the learner gets every transition of a clean stop
                     for msg in core.drain(now, force=True):
                         pubs["transitions"].put(encode("transitions", msg))
+                    self._linger_until_acked(core, pubs)
                     pubs["state"].put(encode("state", core.state_message(now)))
                     token.undeclare()
                 except Exception as exc:  # the session may be broken; still close it
@@ -250,6 +253,24 @@ class ActorService:
                 pubs["frame"].put(encode("frame", core.frame_message(now)))
             if not stepped:
                 self._wait(core, self._idle_time(core, now, last_state))
+
+    def _linger_until_acked(self, core: ActorCore, pubs) -> None:
+        """A clean stop: while a learner acknowledges, wait up to ACK_LINGER s for the held batches'
+        acks (resending as due), so nothing waits on disk for the next start; without a run dir
+        that is the batches' last chance."""
+        deadline = time.monotonic() + ACK_LINGER
+        while core.unacked_batches and core.acks_heard and time.monotonic() < deadline:
+            try:
+                kind, payload = self._inbox.get(timeout=MAX_WAIT)
+            except queue.Empty:
+                kind = None
+            if kind in ("ack", "learner_alive"):
+                self._handle(core, kind, payload)
+            for msg in core.drain(time.monotonic(), force=True):
+                pubs["transitions"].put(encode("transitions", msg))
+        if core.unacked_batches:
+            log.info("actor %s: stopping with %d batches unacknowledged%s", self.cfg.actor_id, core.unacked_batches,
+                     " (on disk: resent at the next start)" if self.cfg.run_dir else "")
 
     def _sync_loop(self, core: ActorCore, weights_sub, pubs) -> None:
         """Lock-step mode (docs/protocol.md): the serial topology's order, enforced by waiting."""

@@ -9,9 +9,10 @@ With a run directory it keeps all of that durably in an append-only journal
 (`<run_dir>/outbox/`, common/journal.py): `produce(batches)` appends one record per batch and
 fsyncs before the batches count as produced (and before the actor sends them), so a restarted
 actor reloads its state, resends what is unacknowledged and continues its sequence. Every record
-carries the stream state after it, so the last record is the state. Acknowledgements are not
-written (after a restart an acknowledged batch may be resent once: the learner drops it as a
-duplicate); every `COMPACT_EVERY` records the journal is compacted: a new segment starts with a
+carries the stream state after it, so the last record is the state. An acknowledgement appends a
+state record handed to the OS without an fsync (if it is lost, an acknowledged batch is resent
+once after a restart and the learner drops it as a duplicate); every `COMPACT_EVERY` records the
+journal is compacted: a new segment starts with a
 state record and the batches still held, then the older segments are deleted.
 
 Without a run directory nothing touches the disk: the state lives as long as the process (a new
@@ -124,8 +125,11 @@ class Outbox:
         gone = [s for s in self.held if s <= seq]
         for s in gone:
             del self.held[s]
-        if self.journal is not None and self._records_since_compaction >= COMPACT_EVERY:
-            self.compact()
+        if self.journal is not None:
+            self._append_state()
+            self.journal.flush()
+            if self._records_since_compaction >= COMPACT_EVERY:
+                self.compact()
         return len(gone)
 
     def compact(self) -> None:
