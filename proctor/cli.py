@@ -6,6 +6,7 @@ import json
 import os
 import sys
 
+from common.config import add_options, option_values
 from common.tasks import METHODS, TASK_NAMES
 from services.run import SERVICE_COMMANDS, run_service
 
@@ -35,18 +36,10 @@ def cmd_demo(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from proctor.train import TrainConfig, run_training
+    from proctor.train import TRAIN_OPTIONS, TrainConfig, run_training
 
-    learner = {}
-    if args.batch_size:
-        learner["batch_size"] = args.batch_size
-    cfg = TrainConfig(
-        task=args.task, method=args.method, steps=args.steps, seed=args.seed, budget=args.budget,
-        demo_steps=args.demo_steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-        updates_per_step=args.updates_per_step, learning_starts=args.learning_starts,
-        checkpoint_every=args.checkpoint_every, operator_noise=args.operator_noise,
-        operator_delay=args.operator_delay, run_dir=args.run_dir, learner=learner,
-    )
+    learner = {"batch_size": args.batch_size} if args.batch_size else {}
+    cfg = TrainConfig(**option_values(args, TRAIN_OPTIONS), learner=learner)
     import dataclasses
 
     print("[train] config " + json.dumps(dataclasses.asdict(cfg.resolved())))
@@ -143,21 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
 
     train = sub.add_parser("train", help="one single-process training run (resumes from its checkpoint)")
-    train.add_argument("--task", choices=TASK_CHOICES, default="active_track")
-    train.add_argument("--method", choices=METHODS, default="gail_sac")
-    train.add_argument("--steps", type=int, help="env steps (default 10,000 / 40,000)")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--budget", type=int, help="human intervention steps (default 500 / 1,000)")
-    train.add_argument("--demo-steps", type=int, help="initial full demonstration (default 0 / 200)")
-    train.add_argument("--eval-every", type=int, help="env steps between evaluations (default 100 / 1,000)")
-    train.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5 / 100)")
-    train.add_argument("--updates-per-step", type=int, default=1)
-    train.add_argument("--learning-starts", type=int, help="random-action warm-up steps (default 500 / 1,000)")
-    train.add_argument("--batch-size", type=int)
-    train.add_argument("--checkpoint-every", type=int, default=2000)
-    train.add_argument("--operator-noise", type=float, default=0.0, help="std of the simulated human's action noise")
-    train.add_argument("--operator-delay", type=int, default=0, help="reaction delay of the simulated human (steps)")
-    train.add_argument("--run-dir", help="default runs/{task}-{method}-b{budget}-s{seed}")
+    from proctor.train import TRAIN_OPTIONS, TrainConfig
+
+    add_options(train, TrainConfig, TRAIN_OPTIONS)
+    train.add_argument("--batch-size", type=int, help="the learner's batch size (default: LearnerConfig's)")
     train.set_defaults(func=cmd_train)
 
     exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")

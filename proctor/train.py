@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.config import Option
+from common.tasks import METHODS, TASK_NAMES
 from common.evaluation import read_metrics, write_metrics
 from services.learner.core import LearnerServiceConfig
 
@@ -34,25 +36,31 @@ class TrainConfig:
     method: str = "gail_sac"
     """sac, hi_sac, ia_sac or gail_sac"""
     steps: int | None = None
-    """env steps of the run (default: the task's, 10,000 ActiveTrack, 40,000 GauzeRetrieve)"""
+    """env steps of the run (none: the task's)"""
     seed: int = 0
+    """seeds the env, the networks, the exploration and the oracle's operator"""
     budget: int | None = None
-    """human intervention steps (default: the task's, 500 / 1,000); 0 for sac"""
+    """human intervention steps (none: the task's; always 0 for sac)"""
     demo_steps: int | None = None
-    """initial full demonstration steps (default 0 / 200); 0 for sac"""
+    """initial full demonstration steps (none: the task's; always 0 for sac)"""
     eval_every: int | None = None
+    """env steps between evaluations (none: the task's)"""
     eval_episodes: int | None = None
+    """episodes per evaluation (none: the task's)"""
     eval_episode_steps: int | None = None
     """episode length during evaluation (ActiveTrack 200; None keeps the task's own)"""
     updates_per_step: float = 1.0
     """the update-to-data ratio"""
     learning_starts: int | None = None
-    """random actions and no updates until this many transitions"""
+    """random actions and no updates until this many transitions (none: the task's)"""
     weights_every: int = LearnerServiceConfig.weights_every
     """the learner broadcasts weights every this many updates (the learner service's default)"""
     checkpoint_every: int = 2_000
+    """env steps between checkpoints (taken at the next episode start with no lease)"""
     operator_noise: float = 0.0
+    """std of the scripted operator's action noise (OperatorQuality)"""
     operator_delay: int = 0
+    """reaction delay of the scripted operator (steps)"""
     run_dir: str | None = None
     """default runs/{task}-{method}-b{budget}-s{seed}"""
     learner: dict = field(default_factory=dict)
@@ -89,6 +97,14 @@ class TrainConfig:
                             learning_starts=c.learning_starts, weights_every=c.weights_every,
                             operator_noise=c.operator_noise, operator_delay=c.operator_delay, run_dir=c.run_dir,
                             learner=dict(c.learner))
+
+
+#: the `proctor train` flags (common/config.py); `learner` overrides come from --batch-size
+TRAIN_OPTIONS = tuple(Option(name, choices=choices) for name, choices in (
+    ("task", TASK_NAMES), ("method", METHODS), ("steps", None), ("seed", None), ("budget", None),
+    ("demo_steps", None), ("eval_every", None), ("eval_episodes", None), ("eval_episode_steps", None),
+    ("updates_per_step", None), ("learning_starts", None), ("weights_every", None), ("checkpoint_every", None),
+    ("operator_noise", None), ("operator_delay", None), ("run_dir", None)))
 
 
 def cell_name(cfg: TrainConfig) -> str:
