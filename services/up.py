@@ -24,6 +24,9 @@ from pathlib import Path
 
 import yaml
 
+from common.config import Option, add_options, option_values
+from common.tasks import CONTROL_PERIOD, METHODS, TASK_NAMES
+
 ROUTER_IMAGE = "eclipse/zenoh"
 _VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
 
@@ -33,20 +36,27 @@ class UpConfig:
     """What `proctor up` runs."""
 
     compose: str = "compose.yaml"
+    """the compose file whose services run"""
     actors: int = 2
+    """number of actor processes (copies of the compose file's first actor-* service)"""
     task: str = "active_track"
+    """active_track or gauze_retrieve"""
     method: str = "gail_sac"
+    """sac, hi_sac, ia_sac or gail_sac"""
     steps: int | None = None
-    """env steps of the run (default: the task's)"""
+    """env steps of the run, all actors (none: the task's)"""
     seed: int = 0
+    """the run's seed (actors mix in their ids)"""
     budget: int | None = None
-    """intervention budget (default: the task's; 0 for sac)"""
+    """oracle intervention steps (none: the task's; always 0 for sac)"""
     sync: bool = False
     """lock-step mode: actors, supervisor and learner move as proctor train does (docs/protocol.md)"""
     router: str | None = None
     """endpoint for the embedded router; default a free loopback port"""
     prefix: str = "proctor"
+    """key-expression prefix of the deployment"""
     run_dir: str | None = None
+    """where every service writes (none: runs/up-{task}-{method}-{time})"""
     services: list[str] = field(default_factory=list)
     """only these services (default: all)"""
     without: list[str] = field(default_factory=list)
@@ -55,7 +65,7 @@ class UpConfig:
     """the router listens with TLS (a per-run CA; services trust it via PROCTOR_ZENOH_TLS_CA)"""
     insecure: bool = False
     """no authentication or access control on the router (local experiments only)"""
-    control_period: float = 0.05
+    control_period: float = CONTROL_PERIOD
     """seconds per actor step while a person's station drives or watches it (0: never paced)"""
     frames: bool = True
     """actors render camera frames while someone subscribes (a station's --view); False: never"""
@@ -286,38 +296,24 @@ def _stop_all(procs: dict[str, Service], grace_s: float, echo) -> None:
         p.close()
 
 
+#: the `proctor up` flags derived from UpConfig (common/config.py); the variables are compose.yaml's
+UP_OPTIONS = (
+    Option("compose"), Option("actors"), Option("task", choices=TASK_NAMES), Option("method", choices=METHODS),
+    Option("steps"), Option("seed"), Option("budget"), Option("sync"), Option("router"), Option("prefix"),
+    Option("run_dir"), Option("tls"), Option("insecure"), Option("control_period", env="PROCTOR_CONTROL_PERIOD"),
+    Option("frames", env="PROCTOR_FRAMES"),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--compose", default="compose.yaml")
-    parser.add_argument("--actors", type=int, default=2, help="number of actor processes")
-    parser.add_argument("--task", choices=("active_track", "gauze_retrieve"), default="active_track")
-    parser.add_argument("--method", choices=("sac", "hi_sac", "ia_sac", "gail_sac"), default="gail_sac")
-    parser.add_argument("--steps", type=int, help="total env steps the learner trains for (default: the task's)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--budget", type=int, help="oracle intervention steps (default: the task's; 0 for sac)")
-    parser.add_argument("--sync", action="store_true",
-                        help="lock-step mode: reproduces proctor train transition for transition (with --actors 1)")
-    parser.add_argument("--router", help="endpoint of the embedded router (default: a free loopback port)")
-    parser.add_argument("--prefix", default="proctor")
-    parser.add_argument("--run-dir")
-    parser.add_argument("--tls", action="store_true", help="TLS between services and the router (per-run CA)")
-    parser.add_argument("--insecure", action="store_true",
-                        help="no authentication or access control on the router (local experiments only)")
-    parser.add_argument("--control-period", type=float, default=float(os.environ.get("PROCTOR_CONTROL_PERIOD") or 0.05),
-                        help="seconds per actor step while a person's station drives or watches it; 0: never paced "
-                             "(env PROCTOR_CONTROL_PERIOD; 0.05)")
-    parser.add_argument("--frames", choices=("on", "off"), default=os.environ.get("PROCTOR_FRAMES") or "on",
-                        help="on: actors render camera frames while a station's --view subscribes; off: never "
-                             "(env PROCTOR_FRAMES; on)")
+    add_options(parser, UpConfig, UP_OPTIONS)
     parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
     parser.add_argument("--without", action="append", default=[], help="leave this service out (repeatable)")
 
 
 def config_from_args(args) -> UpConfig:
     """The UpConfig of parsed `proctor up` flags; SystemExit with the reason if they are bad."""
-    cfg = UpConfig(compose=args.compose, actors=args.actors, task=args.task, method=args.method, steps=args.steps,
-                   seed=args.seed, budget=args.budget, router=args.router, prefix=args.prefix, run_dir=args.run_dir,
-                   services=args.only, without=args.without, insecure=args.insecure, tls=args.tls,
-                   control_period=args.control_period, frames=args.frames == "on", sync=args.sync)
+    cfg = UpConfig(**option_values(args, UP_OPTIONS), services=args.only, without=args.without)
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
     if not cfg.control_period >= 0:
