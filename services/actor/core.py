@@ -66,6 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.envs import TASKS, make, task_id
+from common.tasks import CONTROL_PERIOD
 from common.transport import RejectCounter
 from services.supervisor.core import ORACLE
 
@@ -95,7 +96,7 @@ class ActorConfig:
     """seconds a transition may wait in the outbox before a partial batch is sent"""
     deadline: float = 0.1
     """human mode: seconds without a fresh command before the actor holds"""
-    control_period: float = 0.05
+    control_period: float = CONTROL_PERIOD
     """seconds per env step while a person is involved (a human station drives, or a station
     watches): the task's control period; 0 turns pacing off"""
     publish_frames: bool = True

@@ -37,8 +37,11 @@ import queue
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
+from common.config import Option, add_options, option_values
 from common.protocol import Keys, ProtocolError, decode, encode
+from common.tasks import CONTROL_PERIOD
 from common.transport import TransportConfig, open_session, stop_on_signals
 from services.actor.core import ActorConfig, ActorCore
 
@@ -47,68 +50,46 @@ log = logging.getLogger("proctor.actor")
 #: seconds between state messages while the actor does not step (waiting for a command, hold)
 STATE_IDLE_PERIOD = 0.1
 #: lock-step mode: seconds of the logical clock per env step (the task's control period, as in proctor train)
-SYNC_PERIOD = 0.05
+SYNC_PERIOD = CONTROL_PERIOD
 #: longest sleep of the main loop (it also polls the weights channel)
 MAX_WAIT = 0.05
 #: a clean stop waits at most this many seconds for the acks of the batches it holds
 ACK_LINGER = 5.0
 
 
+@dataclass
+class ActorServiceOptions:
+    """What `proctor actor` needs beyond ActorConfig."""
+
+    sync: bool = False
+    """lock-step mode: one state per step, answered by the supervisor, one batch per step, answered by
+    the learner, on a logical clock (reproduces proctor train)"""
+
+
+#: the `proctor actor` flags derived from ActorConfig (common/config.py)
+ACTOR_OPTIONS = (
+    Option("actor_id", env="PROCTOR_ACTOR_ID"), Option("task", env="PROCTOR_TASK"), Option("seed", env="PROCTOR_SEED"),
+    Option("deadline"), Option("batch_size"), Option("max_batch_latency"), Option("max_env_steps"),
+    Option("step_rate_hz", flag="--step-rate"), Option("episode_steps"),
+    Option("control_period", env="PROCTOR_CONTROL_PERIOD"), Option("publish_frames", flag="--frames", env="PROCTOR_FRAMES"),
+    Option("frame_rate_hz", flag="--frame-rate", env="PROCTOR_FRAME_RATE"), Option("frame_every"),
+    Option("state_rate_hz", flag="--state-rate"), Option("flow_control"),
+    Option("run_dir", env="PROCTOR_ACTOR_RUN_DIR"), Option("resend_interval"),
+)
+SERVICE_OPTIONS = (Option("sync", env="PROCTOR_SYNC"),)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    env = os.environ
-    parser.add_argument("--actor-id", default=env.get("PROCTOR_ACTOR_ID", "actor-0"),
-                        help="actor id, keys P/actor/{id}/... (env PROCTOR_ACTOR_ID; default actor-0)")
-    parser.add_argument("--task", default=env.get("PROCTOR_TASK", "active_track"),
-                        help="active_track or gauze_retrieve (env PROCTOR_TASK)")
-    parser.add_argument("--seed", type=int, default=int(env.get("PROCTOR_SEED", "0")),
-                        help="episode/random-action seed (env PROCTOR_SEED)")
     parser.add_argument("--router", default=None, help="Zenoh router endpoint (env PROCTOR_ROUTER; tcp/127.0.0.1:7447)")
     parser.add_argument("--prefix", default=None, help="key prefix (env PROCTOR_PREFIX; proctor)")
-    parser.add_argument("--deadline", type=float, default=0.1,
-                        help="human mode: seconds without a fresh command before holding (0.1)")
-    parser.add_argument("--batch-size", type=int, default=64, help="transitions per message (64)")
-    parser.add_argument("--max-batch-latency", type=float, default=0.05,
-                        help="seconds before a partial batch is sent (0.05)")
-    parser.add_argument("--max-env-steps", type=int, default=None, help="exit 0 after this many env steps")
-    parser.add_argument("--step-rate", type=float, default=None, help="env steps per second (default: as fast as possible)")
-    parser.add_argument("--episode-steps", type=int, default=None, help="episode length override")
-    parser.add_argument("--control-period", type=float,
-                        default=float(env.get("PROCTOR_CONTROL_PERIOD") or 0.05),
-                        help="seconds per env step while a person's station drives or watches this actor; "
-                             "0: no pacing (env PROCTOR_CONTROL_PERIOD; 0.05)")
-    parser.add_argument("--frames", nargs="?", const="on", choices=("on", "off"),
-                        default=env.get("PROCTOR_FRAMES") or "on",
-                        help="on: render and publish camera frames on P/actor/{id}/frame while someone "
-                             "subscribes; off: never (env PROCTOR_FRAMES; on)")
-    parser.add_argument("--frame-rate", type=float, default=float(env.get("PROCTOR_FRAME_RATE") or 10.0),
-                        help="at most this many frames per second (env PROCTOR_FRAME_RATE; 10)")
-    parser.add_argument("--frame-every", type=int, default=1, help="at least this many env steps between frames (1)")
-    parser.add_argument("--state-rate", type=float, default=100.0, help="max state messages/s in agent mode (100)")
-    parser.add_argument("--flow-control", action="store_true",
-                        help="take agent steps only within the learner's flow credit (P/learner/flow)")
-    parser.add_argument("--sync", action="store_true", default=env.get("PROCTOR_SYNC", "") in ("1", "true"),
-                        help="lock-step mode: one state per step, answered by the supervisor, one batch per step, "
-                             "answered by the learner, on a logical clock (reproduces proctor train; env PROCTOR_SYNC)")
-    parser.add_argument("--policy-before-weights", action="store_true",
+    add_options(parser, ActorConfig, ACTOR_OPTIONS)
+    add_options(parser, ActorServiceOptions, SERVICE_OPTIONS)
+    parser.add_argument("--policy-before-weights", dest="random_until_weights", action="store_false",
                         help="act with the untrained network until weights arrive (default: random actions)")
-    parser.add_argument("--run-dir", default=env.get("PROCTOR_ACTOR_RUN_DIR") or None,
-                        help="keep the stream durably here (next seq, incarnation, produced counters, unacknowledged "
-                             "batches): a restarted actor resends and continues (env PROCTOR_ACTOR_RUN_DIR)")
-    parser.add_argument("--resend-interval", type=float, default=ActorConfig.resend_interval,
-                        help="seconds without ack progress, while batches wait, before they are all resent "
-                             f"({ActorConfig.resend_interval})")
 
 
 def config_from_args(args) -> tuple[ActorConfig, TransportConfig]:
-    cfg = ActorConfig(
-        actor_id=args.actor_id, task=args.task, seed=args.seed, batch_size=args.batch_size,
-        max_batch_latency=args.max_batch_latency, deadline=args.deadline, publish_frames=args.frames == "on",
-        frame_every=args.frame_every, frame_rate_hz=args.frame_rate, control_period=args.control_period,
-        max_env_steps=args.max_env_steps, step_rate_hz=args.step_rate,
-        random_until_weights=not args.policy_before_weights, state_rate_hz=args.state_rate,
-        episode_steps=args.episode_steps, flow_control=args.flow_control,
-        run_dir=args.run_dir, resend_interval=args.resend_interval,
-    )
+    cfg = ActorConfig(**option_values(args, ACTOR_OPTIONS), random_until_weights=args.random_until_weights)
     return cfg, TransportConfig.from_env(router=args.router, prefix=args.prefix)
 
 
