@@ -25,6 +25,7 @@ x-proctor-service: &proctor-service
 services:
   zenoh-router:
     image: eclipse/zenoh:1.10.2
+    restart: on-failure
     command: ["-c", "${PROCTOR_ROUTER_CONFIG:-/etc/zenoh/secrets/router-secure.json5}"]
     volumes: ["./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro", "./deploy/secrets:/etc/zenoh/secrets:ro"]
     ports: ["7447:7447/tcp"]

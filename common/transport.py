@@ -32,7 +32,12 @@ log = logging.getLogger("proctor.transport")
 @dataclass
 class TransportConfig:
     """How a service reaches Zenoh. Environment: PROCTOR_ROUTER, PROCTOR_PREFIX, PROCTOR_ZENOH_USER,
-    PROCTOR_ZENOH_PASSWORD (or PROCTOR_ZENOH_PASSWORD_FILE), PROCTOR_ZENOH_TLS_CA."""
+    PROCTOR_ZENOH_PASSWORD (or PROCTOR_ZENOH_PASSWORD_FILE), PROCTOR_ZENOH_TLS_CA,
+    PROCTOR_ZENOH_CONNECT_TIMEOUT_MS (`proctor up` sets -1: its services wait for a restarting router).
+
+    An open session whose router goes away reconnects by itself when it comes back on the same
+    endpoint (zenoh re-declares its subscribers, queryables and liveliness tokens), trying every
+    `reconnect_initial_ms` doubling to `reconnect_max_ms`; messages published meanwhile are lost."""
 
     router: str = DEFAULT_ENDPOINT
     """endpoint of the Zenoh router, e.g. tcp/127.0.0.1:7447"""
@@ -47,6 +52,10 @@ class TransportConfig:
     """how long `open` waits for the router's port to accept connections (-1: forever)"""
     login_timeout_ms: int = 2_500
     """how long the Zenoh open may take once the port accepts; longer = the router refused the session"""
+    reconnect_initial_ms: int = 250
+    """an open session that lost its router tries again after this long (then doubling)"""
+    reconnect_max_ms: int = 1_000
+    """the longest wait between two tries to reach a lost router (zenoh's default is 4 s)"""
 
     @classmethod
     def from_env(cls, **overrides) -> "TransportConfig":
@@ -57,6 +66,8 @@ class TransportConfig:
                 password = f.read().strip()
         base = cls(router=env.get("PROCTOR_ROUTER", DEFAULT_ENDPOINT), prefix=env.get("PROCTOR_PREFIX", "proctor"),
                    user=env.get("PROCTOR_ZENOH_USER"), password=password, tls_root_ca=env.get("PROCTOR_ZENOH_TLS_CA"))
+        if env.get("PROCTOR_ZENOH_CONNECT_TIMEOUT_MS"):
+            base.connect_timeout_ms = int(env["PROCTOR_ZENOH_CONNECT_TIMEOUT_MS"])
         for k, v in overrides.items():
             if v is not None:
                 setattr(base, k, v)
@@ -75,6 +86,8 @@ def zenoh_config(tc: TransportConfig, timeout_ms: int | None = None):
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("connect/timeout_ms", json.dumps(tc.connect_timeout_ms if timeout_ms is None else timeout_ms))
+    conf.insert_json5("connect/retry", json.dumps({"period_init_ms": tc.reconnect_initial_ms,
+                                                   "period_max_ms": tc.reconnect_max_ms, "period_increase_factor": 2}))
     if tc.user:
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": tc.user, "password": tc.password or ""}))
     if tc.tls_root_ca:

@@ -71,6 +71,17 @@ class UpConfig:
     """actors render camera frames while someone subscribes (a station's --view); False: never"""
     grace_s: float = 10.0
     evaluator_wait_s: float = 60.0
+    restart_backoff_s: float = 0.5
+    """seconds before a crashed service (restart: on-failure in the compose file) starts again; doubles
+    per consecutive crash"""
+    restart_backoff_max_s: float = 10.0
+    """the longest wait before a restart"""
+    restart_reset_s: float = 30.0
+    """a service that ran this long before it crashed starts again after the shortest wait"""
+    max_restarts: int = 5
+    """more restarts of one service than this within --restart-window stop the run (exit 1)"""
+    restart_window_s: float = 60.0
+    """seconds over which --max-restarts counts a service's restarts"""
 
 
 def interpolate(value: str, env: dict) -> str:
@@ -87,20 +98,47 @@ def load_services(cfg: UpConfig, env: dict) -> dict[str, dict]:
             continue
         command = [interpolate(str(c), env) for c in svc.get("command", [])]
         environment = {k: interpolate(str(v), env) for k, v in (svc.get("environment") or {}).items()}
+        restart = restart_policy(svc)
         if name.startswith("actor-"):
-            actor_template = actor_template or (command, environment)
+            actor_template = actor_template or (command, environment, restart)
             continue
-        out[name] = {"command": command, "environment": environment}
+        out[name] = {"command": command, "environment": environment, "restart": restart}
     if actor_template:
-        command, environment = actor_template
+        command, environment, restart = actor_template
         for i in range(cfg.actors):
             c = list(command)
             if "--actor-id" in c:
                 c[c.index("--actor-id") + 1] = f"actor-{i}"
-            out[f"actor-{i}"] = {"command": c, "environment": dict(environment)}
+            out[f"actor-{i}"] = {"command": c, "environment": dict(environment), "restart": restart}
     if cfg.services:
         out = {k: v for k, v in out.items() if k in cfg.services or (k.startswith("actor-") and "actor" in cfg.services)}
     return {k: v for k, v in out.items() if k not in cfg.without}
+
+
+RESTART_POLICIES = ("no", "on-failure", "always", "unless-stopped")
+
+
+def restart_policy(svc: dict) -> str:
+    """A compose service's `restart` policy (compose's default "no"; "on-failure:N" counts as on-failure)."""
+    raw = svc.get("restart", "no")
+    policy = "no" if raw is False else str(raw).split(":", 1)[0]  # YAML 1.1 reads a bare `no` as false
+    if policy not in RESTART_POLICIES:
+        raise ValueError(f"unknown restart policy {svc.get('restart')!r} (one of {', '.join(RESTART_POLICIES)})")
+    return policy
+
+
+def router_restart_policy(compose: str) -> str:
+    """The restart policy of the compose file's router service (the eclipse/zenoh image), "no" if none."""
+    spec = yaml.safe_load(Path(compose).read_text())
+    for svc in spec.get("services", {}).values():
+        if str(svc.get("image", "")).startswith(ROUTER_IMAGE):
+            return restart_policy(svc)
+    return "no"
+
+
+def should_restart(policy: str, code: int) -> bool:
+    """Whether a service that exited with `code` (negative: killed by that signal) starts again."""
+    return policy in ("always", "unless-stopped") or (policy == "on-failure" and code != 0)
 
 
 def service_user(name: str) -> str:
@@ -120,22 +158,45 @@ def _python_command(command: list[str]) -> list[str]:
 
 
 class Service:
-    """A child process with its log pump."""
+    """A child process with its log pump, restartable with the same command and environment."""
 
-    def __init__(self, name: str, argv: list[str], env: dict, log_dir: Path, echo):
-        self.name, self.argv = name, argv
+    def __init__(self, name: str, argv: list[str], env: dict, log_dir: Path, echo, restart: str = "no"):
+        self.name, self.argv, self.env, self.echo, self.restart = name, argv, env, echo, restart
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     bufsize=1, start_new_session=True)
-        self._pump = threading.Thread(target=self._pump_lines, args=(echo,), daemon=True)
-        self._pump.start()
+        self._log_lock = threading.Lock()
+        self._pumps: list[threading.Thread] = []
+        self.restarts = 0
+        """times it was started again"""
+        self.restart_due: float | None = None
+        """monotonic time of a scheduled restart (None: none scheduled)"""
+        self.exited_at: float | None = None
+        """monotonic time its exit was seen (for a scheduled restart)"""
+        self.start()
 
-    def _pump_lines(self, echo) -> None:
-        for line in self.proc.stdout:
-            self._log.write(line)
-            self._log.flush()
-            echo(f"[{self.name}] {line.rstrip()}")
+    def start(self) -> None:
+        """Start (or start again) the process; its output goes on to the same log."""
+        self.proc = subprocess.Popen(self.argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, bufsize=1, start_new_session=True)
+        self.started_at = time.monotonic()
+        pump = threading.Thread(target=self._pump_lines, args=(self.proc,), daemon=True)
+        pump.start()
+        self._pumps.append(pump)
+
+    def _pump_lines(self, proc) -> None:
+        for line in proc.stdout:
+            self.write_log(line)
+            self.echo(f"[{self.name}] {line.rstrip()}")
+
+    def write_log(self, line: str) -> None:
+        with self._log_lock:
+            if not self._log.closed:
+                self._log.write(line)
+                self._log.flush()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
 
     def running(self) -> bool:
         return self.proc.poll() is None
@@ -153,9 +214,18 @@ class Service:
         except subprocess.TimeoutExpired:
             return None
 
+    def kill_leftovers(self) -> None:
+        """SIGKILL what is left of the exited process's group (children of a service killed alone)."""
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
     def close(self) -> None:
-        self._pump.join(timeout=2)
-        self._log.close()
+        for pump in self._pumps:
+            pump.join(timeout=2)
+        with self._log_lock:
+            self._log.close()
 
 
 def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
@@ -185,7 +255,9 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     variables = compose_variables(cfg, run_dir)
     services = load_services(cfg, {**os.environ, **variables})
-    base_env = {**os.environ, **variables, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    # services wait for the router however long it takes (it may be restarting), never give up on it
+    base_env = {**os.environ, **variables, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1",
+                "PROCTOR_ZENOH_CONNECT_TIMEOUT_MS": "-1"}
     resolved = {"config": asdict(cfg), "router": endpoint, "run_dir": str(run_dir),
                 "services": {n: _python_command(s["command"]) for n, s in services.items()}}
     (run_dir / "up.json").write_text(json.dumps(resolved, indent=2) + "\n")
@@ -210,7 +282,8 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     previous = {s: signal.signal(s, lambda *_: stopping.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: dict[str, Service] = {}
     try:
-        procs["router"] = Service("router", router_argv, base_env, run_dir / "logs", echo)
+        procs["router"] = Service("router", router_argv, base_env, run_dir / "logs", echo,
+                                  restart=router_restart_policy(cfg.compose))
         time.sleep(0.5)
         for name, svc in services.items():
             env = {**base_env, **svc["environment"], "PROCTOR_ROUTER": endpoint, "PROCTOR_PREFIX": cfg.prefix}
@@ -224,8 +297,11 @@ def run_up(cfg: UpConfig, echo=print) -> int:
                 env.pop("PROCTOR_ZENOH_USER", None)
                 env.pop("PROCTOR_ZENOH_PASSWORD_FILE", None)
                 env.pop("PROCTOR_ZENOH_TLS_CA", None)
-            procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo)
-        code = _supervise(procs, stopping, cfg, echo)
+            procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo,
+                                  restart=svc["restart"])
+        restarter = Restarter(cfg, run_dir, procs, echo)
+        restarter.write_files()
+        code = _supervise(procs, stopping, cfg, echo, restarter)
     finally:
         _stop_all(procs, cfg.grace_s, echo)
         for s, h in previous.items():
@@ -254,32 +330,117 @@ def write_run_summary(run_dir: Path, complete: bool) -> dict | None:
     return out
 
 
-def _supervise(procs: dict[str, Service], stopping: threading.Event, cfg: UpConfig, echo) -> int:
-    """Wait for the learner to finish (or Ctrl-C, or a crash of a core service); return the exit code."""
+class Restarter:
+    """The restart policy of `proctor up` (compose's `restart:`): a crashed service starts again after a
+    backoff (`restart_backoff_s` doubling to `restart_backoff_max_s`, back to the shortest after it ran
+    `restart_reset_s`); more than `max_restarts` restarts of one service within `restart_window_s`
+    is a crash loop that stops the run. Keeps `<run-dir>/restarts.json` (counts and events) and
+    `<run-dir>/pids.json` (each service's current pid) current."""
+
+    def __init__(self, cfg: UpConfig, run_dir: Path, procs: dict[str, Service], echo):
+        self.cfg, self.run_dir, self.procs, self.echo = cfg, run_dir, procs, echo
+        self.t0 = time.monotonic()
+        self.events: list[dict] = []
+        self.recent: dict[str, list[float]] = {}
+        self.backoff: dict[str, float] = {}
+        self.crash_loop: str | None = None
+        """the message of a crash loop, once one has stopped the run"""
+
+    def on_exit(self, svc: Service, now: float) -> bool:
+        """`svc` has exited: schedule its restart if its policy says so; whether it was scheduled."""
+        code = svc.proc.returncode
+        if not should_restart(svc.restart, code):
+            return False
+        recent = [t for t in self.recent.get(svc.name, []) if now - t < self.cfg.restart_window_s]
+        self.recent[svc.name] = recent
+        if len(recent) >= self.cfg.max_restarts:
+            self.crash_loop = (f"{svc.name} crashed {len(recent) + 1} times within {self.cfg.restart_window_s:g} s "
+                               f"(last exit {code}); stopping the run")
+            return False
+        ran = now - svc.started_at
+        previous = self.backoff.get(svc.name)
+        delay = (self.cfg.restart_backoff_s if previous is None or ran >= self.cfg.restart_reset_s
+                 else min(previous * 2, self.cfg.restart_backoff_max_s))
+        self.backoff[svc.name] = delay
+        svc.restart_due = now + delay
+        svc.exited_at = now
+        return True
+
+    def restart_due(self, now: float) -> None:
+        """Start every service whose restart is due."""
+        for svc in self.procs.values():
+            if svc.restart_due is not None and now >= svc.restart_due:
+                self.restart(svc, now)
+
+    def restart(self, svc: Service, now: float) -> None:
+        code = svc.proc.returncode
+        svc.restarts += 1
+        self.recent.setdefault(svc.name, []).append(now)
+        self.echo(f"[up] restarting {svc.name} (exit {code}, attempt {svc.restarts})")
+        svc.kill_leftovers()
+        svc.write_log(f"[up] restarting {svc.name} (exit {code}, attempt {svc.restarts})\n")
+        svc.restart_due = None
+        svc.start()
+        self.events.append({"service": svc.name, "exit": code, "attempt": svc.restarts, "pid": svc.pid,
+                            "at_s": round(now - self.t0, 3), "down_s": round(now - svc.exited_at, 3)})
+        self.write_files()
+
+    def write_files(self) -> None:
+        """restarts.json and pids.json, each replaced atomically."""
+        counts = {name: p.restarts for name, p in self.procs.items()}
+        write_json_atomic(self.run_dir / "restarts.json", {"restarts": counts, "total": sum(counts.values()),
+                                                           "events": self.events})
+        write_json_atomic(self.run_dir / "pids.json", {"up": os.getpid(), **{n: p.pid for n, p in self.procs.items()}})
+
+
+def write_json_atomic(path: Path, value) -> None:
+    """Write JSON to `path` through a temporary file and a rename (readers never see half a file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _supervise(procs: dict[str, Service], stopping: threading.Event, cfg: UpConfig, echo,
+               restarter: Restarter | None = None) -> int:
+    """Restart crashed services and wait for the learner to finish (or Ctrl-C, or a service that ends the
+    run: a crash loop, or a core service that exited and is not restarted); return the exit code."""
+    restarter = restarter or Restarter(cfg, Path(cfg.run_dir or "."), procs, echo)
     core = [n for n in procs if n in ("router", "learner", "supervisor", "evaluator")]
+    exited: set[str] = set()
     while not stopping.is_set():
-        learner = procs.get("learner")
-        if learner is not None and not learner.running():
-            code = learner.proc.returncode
-            echo(f"[up] learner exited with {code}")
-            evaluator = procs.get("evaluator")
-            if code == 0 and evaluator is not None and evaluator.running():
-                if evaluator.wait(cfg.evaluator_wait_s) is None:
-                    echo("[up] evaluator still running; stopping it")
-            return 0 if code == 0 else 1
-        for name in core:
-            p = procs[name]
-            if name == "learner" or p.running():
+        now = time.monotonic()
+        restarter.restart_due(now)
+        for name, p in procs.items():
+            if p.running() or p.restart_due is not None or name in exited:
                 continue
-            if name == "evaluator" and p.proc.returncode == 0:
-                continue  # it saw the final policy; the learner is finishing its shutdown
-            echo(f"[up] {name} exited with {p.proc.returncode}; stopping the run")
-            return 1
-        if learner is None and all(not p.running() for n, p in procs.items() if n != "router"):
+            if restarter.on_exit(p, now):
+                echo(f"[up] {name} exited with {p.proc.returncode}; restarting it in {p.restart_due - now:.1f} s")
+                continue
+            if restarter.crash_loop:
+                echo(f"[up] {restarter.crash_loop}")
+                return 1
+            exited.add(name)
+            code = p.proc.returncode
+            if name == "learner":
+                return _learner_finished(procs, code, cfg, echo)
+            if name in core and not (name == "evaluator" and code == 0):  # the evaluator saw the final policy
+                echo(f"[up] {name} exited with {code}; stopping the run")
+                return 1
+        if "learner" not in procs and all(n in exited for n in procs if n != "router"):
             return 0
         time.sleep(0.2)
     echo("[up] interrupted; stopping services")
     return 130
+
+
+def _learner_finished(procs: dict[str, Service], code: int, cfg: UpConfig, echo) -> int:
+    """The learner exited for good: give the evaluator its last evaluation; the run's exit code."""
+    echo(f"[up] learner exited with {code}")
+    evaluator = procs.get("evaluator")
+    if code == 0 and evaluator is not None and evaluator.running():
+        if evaluator.wait(cfg.evaluator_wait_s) is None:
+            echo("[up] evaluator still running; stopping it")
+    return 0 if code == 0 else 1
 
 
 def _stop_all(procs: dict[str, Service], grace_s: float, echo) -> None:
@@ -301,7 +462,7 @@ UP_OPTIONS = (
     Option("compose"), Option("actors"), Option("task", choices=TASK_NAMES), Option("method", choices=METHODS),
     Option("steps"), Option("seed"), Option("budget"), Option("sync"), Option("router"), Option("prefix"),
     Option("run_dir"), Option("tls"), Option("insecure"), Option("control_period", env="PROCTOR_CONTROL_PERIOD"),
-    Option("frames", env="PROCTOR_FRAMES"),
+    Option("frames", env="PROCTOR_FRAMES"), Option("max_restarts"), Option("restart_window_s", flag="--restart-window"),
 )
 
 
