@@ -6,8 +6,9 @@ are skipped), and `evaluate_latest()` evaluates it with the same code and the sa
 `proctor train` (`common.evaluation.evaluate_policy`, deterministic policy), appends the metrics row
 to `metrics.jsonl` and redraws `learning_curve.png` in the run directory. The interventions count is
 the `used` field of the `budget` map of the newest supervisor `leases` message (`on_leases`), 0 if
-none was seen. Restarted in the same run directory, it keeps the earlier rows and does not
-re-evaluate versions it already has.
+none was seen. Restarted in the same run directory (kill -9 included), it keeps the earlier rows
+(a torn last line, from a kill in the middle of a write, is cut off first), goes on from the last
+version it evaluated and never writes a second row for a version or env-step count it has.
 
 Every method that needs the time takes `now` (monotonic seconds); `sent` stamps use the wall clock.
 Not thread-safe: the shell calls it from one thread.
@@ -90,6 +91,27 @@ class EvaluatorConfig:
         return eval_seeds(self.episodes, self.seed_base)
 
 
+def cut_torn_tail(path: Path) -> int:
+    """Truncate `path` after its last complete JSON line (a write cut short by a kill); bytes cut."""
+    if not path.exists():
+        return 0
+    data = path.read_bytes()
+    keep = 0
+    for line in data.splitlines(keepends=True):
+        if not line.endswith(b"\n"):
+            break
+        if line.strip():
+            try:
+                json.loads(line)
+            except ValueError:
+                break
+        keep += len(line)
+    if keep < len(data):
+        with path.open("r+b") as f:
+            f.truncate(keep)
+    return len(data) - keep
+
+
 class EvaluatorCore:
     """Newest weights in, metrics rows out (see the module docstring)."""
 
@@ -105,6 +127,7 @@ class EvaluatorCore:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.dir / "metrics.jsonl"
         self.plot_path = self.dir / "learning_curve.png"
+        self.torn_bytes = cut_torn_tail(self.metrics_path)
         self.rows: list[dict] = read_metrics(self.metrics_path)
         self.evaluated_version = max((int(r["policy_version"]) for r in self.rows), default=-1)
         self.pending: dict | None = None
@@ -178,6 +201,9 @@ class EvaluatorCore:
         if result is None:  # aborted: evaluate it again next time
             self.pending = msg
             return None
+        if self.has_row(int(msg["version"]), int(msg["env_steps"])):
+            self.ignored += 1
+            return None
         row = {
             "policy_version": int(msg["version"]), "env_steps": int(msg["env_steps"]),
             "learner_steps": int(msg["learner_steps"]), **result, "interventions": self.interventions,
@@ -189,9 +215,15 @@ class EvaluatorCore:
         self._write(row)
         return row
 
+    def has_row(self, version: int, env_steps: int) -> bool:
+        """Whether a row of this policy version or this env-step count is written already."""
+        return any(int(r["policy_version"]) == version or int(r["env_steps"]) == env_steps for r in self.rows)
+
     def _write(self, row: dict) -> None:
         with self.metrics_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
         if self.config.plot:
             self.plot()
 
@@ -218,5 +250,5 @@ class EvaluatorCore:
         return n is not None and any(r["env_steps"] >= n for r in self.rows)
 
     def stats(self) -> dict:
-        return {"evaluated": len(self.rows), "evaluated_version": self.evaluated_version, "skipped": self.skipped,
+        return {"evaluated": len(self.rows), "torn_bytes": self.torn_bytes, "evaluated_version": self.evaluated_version, "skipped": self.skipped,
                 "ignored": self.ignored, "interventions": self.interventions, "rejects": self.rejects.snapshot()}

@@ -83,6 +83,10 @@ def run(args, stop: threading.Event | None = None) -> int:
     tc = TransportConfig.from_env(router=args.router, prefix=args.prefix)
     resolved = {"evaluator": dataclasses.asdict(cfg), "transport": {"router": tc.router, "prefix": tc.prefix}}
     print("[evaluator] config " + json.dumps(resolved), flush=True)
+    if core.rows:
+        print(f"[evaluator] resumed from {core.metrics_path}: {len(core.rows)} rows, last version "
+              f"v{core.evaluated_version}" + (f" (cut a torn last line of {core.torn_bytes} bytes)"
+                                             if core.torn_bytes else ""), flush=True)
     (Path(cfg.run_dir) / "evaluator_config.json").write_text(json.dumps(resolved, indent=2) + "\n")
     K = Keys(tc.prefix)
 
@@ -112,7 +116,12 @@ def run(args, stop: threading.Event | None = None) -> int:
             for reply in session.get(K.weights, timeout=args.query_timeout):  # late joiner: the current weights
                 if reply.ok is not None and (msg := take("weights", reply.ok.payload)) is not None:
                     core.on_weights(msg)
-            while not stop.is_set():
+            if core.reached():  # restarted after its last evaluation: only the learner's exit is left
+                print(f"[evaluator] a version with env_steps >= {cfg.until_env_steps} is evaluated already; "
+                      "exiting", flush=True)
+                if _wait_for_learner_exit(session, K, args.exit_wait, stop):
+                    stop.wait(args.exit_grace)
+            while not stop.is_set() and not core.reached():
                 while (sample := weights_sub.try_recv()) is not None:
                     if (msg := take("weights", sample.payload)) is not None:
                         core.on_weights(msg)
