@@ -26,61 +26,50 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
+from common.config import Option, add_options, option_values
+from common.tasks import METHODS, TASK_NAMES
 from services.learner.core import CHECKPOINT_NAME, LearnerService, LearnerServiceConfig
 
 log = logging.getLogger("proctor.learner")
-METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
-TASKS = ("active_track", "gauze_retrieve")
 #: seconds between flow messages when nothing changed (actors stop after 2 s without one)
 FLOW_PERIOD = 0.02
 
 
-def _flag(text: str) -> bool:
-    return text.strip().lower() in ("1", "true", "yes", "on")
+@dataclass
+class LearnerServiceOptions:
+    """What `proctor learner` needs beyond LearnerServiceConfig: the shell's loop."""
+
+    sync: bool = False
+    """lock-step mode: answer every batch with a sync message once ingested and trained on"""
+    update_chunk: int = 16
+    """updates between two drains of the inbox"""
+    linger: float = 0.5
+    """seconds to keep serving after the final broadcast before closing"""
 
 
-def _env(name: str, default=None, cast=str):
-    value = os.environ.get(name)
-    return default if value in (None, "") else cast(value)
+#: the `proctor learner` flags derived from LearnerServiceConfig (common/config.py)
+LEARNER_OPTIONS = (
+    Option("task", env="PROCTOR_TASK", choices=TASK_NAMES), Option("method", env="PROCTOR_METHOD", choices=METHODS),
+    Option("seed", env="PROCTOR_SEED"), Option("steps", env="PROCTOR_STEPS"), Option("utd"), Option("weights_every"),
+    Option("checkpoint_every"), Option("stats_every"), Option("learning_starts"), Option("max_update_debt"),
+    Option("flow_slack"), Option("journal_sync_ms"), Option("journal_sync_records"), Option("ack_every"),
+    Option("run_dir", env="PROCTOR_LEARNER_RUN_DIR"), Option("id"),
+)
+SERVICE_OPTIONS = (Option("sync", env="PROCTOR_SYNC"), Option("update_chunk"), Option("linger"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", choices=TASKS, default=_env("PROCTOR_TASK", "active_track"))
-    parser.add_argument("--method", choices=METHODS, default=_env("PROCTOR_METHOD", "gail_sac"))
-    parser.add_argument("--seed", type=int, default=_env("PROCTOR_SEED", 0, int))
-    parser.add_argument("--steps", type=int, default=_env("PROCTOR_STEPS", None, int),
-                        help="total env steps after which the learner finishes (default 10,000 / 40,000)")
-    parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per ingested transition")
-    parser.add_argument("--weights-every", type=int, default=LearnerServiceConfig.weights_every,
-                        help=f"broadcast weights every N updates ({LearnerServiceConfig.weights_every})")
-    parser.add_argument("--sync", action="store_true", default=_env("PROCTOR_SYNC", False, _flag),
-                        help="lock-step mode: answer every batch with a sync message once ingested and trained on "
-                             "(env PROCTOR_SYNC)")
-    parser.add_argument("--checkpoint-every", type=float, default=60.0, help="seconds between checkpoints")
-    parser.add_argument("--stats-every", type=float, default=1.0, help="seconds between learner_stats messages")
-    parser.add_argument("--learning-starts", type=int, help="transitions before training (default 500 / 1,000)")
-    parser.add_argument("--max-update-debt", type=int,
-                        help="forgive owed updates beyond this many (default: never; every owed update is done)")
-    parser.add_argument("--flow-slack", type=int, default=256,
-                        help="env steps actors (with --flow-control) may run ahead of the trained steps")
-    parser.add_argument("--batch-size", type=int)
-    parser.add_argument("--hidden", help="hidden widths, e.g. 256,256")
+    add_options(parser, LearnerServiceConfig, LEARNER_OPTIONS)
+    add_options(parser, LearnerServiceOptions, SERVICE_OPTIONS)
+    parser.add_argument("--batch-size", type=int, help="the learner's batch size (default: LearnerConfig's)")
+    parser.add_argument("--hidden", help="hidden widths, e.g. 256,256 (default: LearnerConfig's)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any other LearnerConfig field (VALUE parsed as JSON), repeatable")
-    parser.add_argument("--update-chunk", type=int, default=16, help="updates between two drains of the inbox")
-    parser.add_argument("--journal-sync-ms", type=float, default=LearnerServiceConfig.journal_sync_ms,
-                        help="group commit: a journaled batch waits at most this many ms for its fsync")
-    parser.add_argument("--journal-sync-records", type=int, default=LearnerServiceConfig.journal_sync_records,
-                        help="group commit: fsync once this many journaled batches wait")
-    parser.add_argument("--run-dir", default=_env("PROCTOR_LEARNER_RUN_DIR"),
-                        help="learner.pt and learner_config.json (default runs/up-{task}-{method}-s{seed}/learner)")
-    parser.add_argument("--id", default="0", help="liveliness id (P/alive/learner/{id})")
     parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
     parser.add_argument("--prefix", help="key prefix (default $PROCTOR_PREFIX or proctor)")
-    parser.add_argument("--linger", type=float, default=0.5,
-                        help="seconds to keep serving after the final broadcast before closing")
 
 
 def config_from_args(args) -> LearnerServiceConfig:
@@ -97,13 +86,7 @@ def config_from_args(args) -> LearnerServiceConfig:
         overrides["batch_size"] = args.batch_size
     if args.hidden:
         overrides["hidden"] = tuple(int(h) for h in str(args.hidden).split(",") if h)
-    return LearnerServiceConfig(
-        task=args.task, method=args.method, seed=args.seed, steps=args.steps, utd=args.utd,
-        weights_every=args.weights_every, checkpoint_every=args.checkpoint_every, stats_every=args.stats_every,
-        learning_starts=args.learning_starts, max_update_debt=args.max_update_debt, flow_slack=args.flow_slack, run_dir=args.run_dir,
-        id=args.id, learner=overrides, journal_sync_ms=args.journal_sync_ms,
-        journal_sync_records=args.journal_sync_records,
-    ).resolved()
+    return LearnerServiceConfig(**option_values(args, LEARNER_OPTIONS), learner=overrides).resolved()
 
 
 def open_journal(service: LearnerService, directory: Path) -> bool:
