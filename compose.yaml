@@ -42,6 +42,7 @@ services:
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-0", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
+              "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/actors/{actor_id}",
               "--flow-control", "--control-period", "${PROCTOR_CONTROL_PERIOD:-0.05}", "--frames", "${PROCTOR_FRAMES:-on}"]
 
   actor-1:
@@ -49,6 +50,7 @@ services:
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: actor, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/actor.password:/run/secrets/zenoh_password:ro"]
     command: ["proctor", "actor", "--actor-id", "actor-1", "--task", "${PROCTOR_TASK:-active_track}", "--seed", "${PROCTOR_SEED:-0}",
+              "--run-dir", "${PROCTOR_RUN_DIR:-/runs}/actors/{actor_id}",
               "--flow-control", "--control-period", "${PROCTOR_CONTROL_PERIOD:-0.05}", "--frames", "${PROCTOR_FRAMES:-on}"]
 
   supervisor:

@@ -127,7 +127,8 @@ class ActorConfig:
     """with flow control: seconds without a flow message after which agent steps stop"""
     run_dir: str | None = None
     """where the actor keeps its stream durably (outbox journal: next seq, incarnation, produced
-    counters, unacknowledged batches); None: in memory only (a new stream at every start)"""
+    counters, unacknowledged batches; `{actor_id}` in it is replaced by the actor's id); None: in
+    memory only (a new stream at every start)"""
     keep_until_acked: bool = True
     """hold every batch until the learner acknowledges it, and resend it to a restarted learner
     (False: send and forget, for a topology where nobody acknowledges: the serial one)"""
@@ -162,6 +163,8 @@ class ActorConfig:
             raise ValueError(f"state_rate_hz must be positive, got {self.state_rate_hz}")
         if self.episode_steps is not None and self.episode_steps < 1:
             raise ValueError(f"episode_steps must be >= 1 or None, got {self.episode_steps}")
+        if self.run_dir is not None:
+            self.run_dir = str(self.run_dir).replace("{actor_id}", self.actor_id)
         if not (math.isfinite(self.resend_interval) and self.resend_interval > 0):
             raise ValueError(f"resend_interval must be a positive number of seconds, got {self.resend_interval}")
 

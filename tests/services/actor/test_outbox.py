@@ -129,3 +129,9 @@ def test_the_outbox_journal_is_compacted_and_keeps_what_is_held(tmp_path, monkey
     box.journal.close()
     again = Outbox(str(tmp_path))
     assert sorted(again.held) == [6, 7] and again.next_seq == 8 and again.transitions_produced == 8
+
+
+def test_the_run_dir_may_name_the_actor_as_compose_does(tmp_path):
+    c = core(run_dir=str(tmp_path / "actors" / "{actor_id}"))
+    assert c.cfg.run_dir == str(tmp_path / "actors" / "a1") and (tmp_path / "actors" / "a1" / "outbox").is_dir()
+    c.close()
