@@ -239,14 +239,18 @@ class ActorService:
         """A clean stop: while a learner acknowledges, wait up to ACK_LINGER s for the held batches'
         acks (resending as due), so nothing waits on disk for the next start; without a run dir
         that is the batches' last chance."""
-        deadline = time.monotonic() + ACK_LINGER
+        start = time.monotonic()
+        deadline, last_ack = start + ACK_LINGER, start
         while core.unacked_batches and core.acks_heard and time.monotonic() < deadline:
+            if time.monotonic() - last_ack > 1.0:
+                break  # no ack for a second (they come every 0.5 s): no learner is listening
             try:
                 kind, payload = self._inbox.get(timeout=MAX_WAIT)
             except queue.Empty:
                 kind = None
             if kind in ("ack", "learner_alive"):
                 self._handle(core, kind, payload)
+                last_ack = time.monotonic() if kind == "ack" else last_ack
             for msg in core.drain(time.monotonic(), force=True):
                 pubs["transitions"].put(encode("transitions", msg))
         if core.unacked_batches:
