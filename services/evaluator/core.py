@@ -54,7 +54,8 @@ class EvaluatorConfig:
     """evaluate only versions that reach the next multiple of this many trained env steps; default
     the task's (the paper's schedule: every 100 / 1,000 steps); 0: every newer version"""
     until_env_steps: int | None = None
-    """exit once a version trained on at least this many env steps is evaluated (None: run until stopped)"""
+    """exit once a version trained on at least this many env steps is evaluated (none: the task's run
+    length; 0: run until stopped)"""
     run_dir: str | None = None
     """where metrics.jsonl, learning_curve.png and evaluator_config.json go; default runs/up-{task}/evaluator"""
     id: str = "0"
@@ -71,6 +72,8 @@ class EvaluatorConfig:
             cfg.episode_steps = spec.eval_episode_steps or 0
         if cfg.every_env_steps is None:
             cfg.every_env_steps = spec.eval_every
+        if cfg.until_env_steps is None:
+            cfg.until_env_steps = spec.steps
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / f"up-{cfg.task}" / "evaluator")
         problems = []
@@ -247,7 +250,7 @@ class EvaluatorCore:
     def reached(self) -> bool:
         """Whether a version with env_steps >= until_env_steps has been evaluated."""
         n = self.config.until_env_steps
-        return n is not None and any(r["env_steps"] >= n for r in self.rows)
+        return bool(n) and any(r["env_steps"] >= n for r in self.rows)
 
     def stats(self) -> dict:
         return {"evaluated": len(self.rows), "torn_bytes": self.torn_bytes, "evaluated_version": self.evaluated_version, "skipped": self.skipped,

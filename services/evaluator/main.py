@@ -18,52 +18,48 @@ import os
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+from common.config import Option, add_options, option_values
+from common.tasks import TASK_NAMES
 from services.evaluator.core import EvaluatorConfig, EvaluatorCore
 
 log = logging.getLogger("proctor.evaluator")
-TASKS = ("active_track", "gauze_retrieve")
 
 
-def _env(name: str, default=None, cast=str):
-    value = os.environ.get(name)
-    return default if value in (None, "") else cast(value)
+@dataclass
+class EvaluatorServiceOptions:
+    """What `proctor evaluator` needs beyond EvaluatorConfig: the shell's waits."""
+
+    query_timeout: float = 3.0
+    """seconds to wait for the learner's current weights at start"""
+    exit_wait: float = 30.0
+    """after the last evaluation, wait up to this long for the learner's liveliness token to go (so
+    the learner finishes first)"""
+    exit_grace: float = 3.0
+    """then this many more seconds (the learner process still tears down torch after its token goes;
+    `proctor up` expects the learner to exit first)"""
+
+
+#: the `proctor evaluator` flags derived from EvaluatorConfig (common/config.py)
+EVALUATOR_OPTIONS = (
+    Option("task", env="PROCTOR_TASK", choices=TASK_NAMES), Option("episodes"), Option("every_env_steps"),
+    Option("episode_steps"), Option("seed_base"), Option("min_interval"),
+    Option("until_env_steps", env="PROCTOR_STEPS"), Option("run_dir", env="PROCTOR_EVALUATOR_RUN_DIR"), Option("id"),
+)
+SERVICE_OPTIONS = (Option("query_timeout"), Option("exit_wait"), Option("exit_grace"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", choices=TASKS, default=_env("PROCTOR_TASK", "active_track"))
-    parser.add_argument("--episodes", type=int, help="evaluation episodes per version (default 5 / 100)")
-    parser.add_argument("--every-env-steps", type=int,
-                        help="evaluate the first version at or past each multiple of this many trained env steps "
-                             "(default: the task's, 100 / 1,000; 0: every newer version)")
-    parser.add_argument("--episode-steps", type=int,
-                        help="evaluation episode length (default 200 for active_track; 0 = the task's own)")
-    parser.add_argument("--seed-base", type=int, default=EvaluatorConfig.seed_base,
-                        help="episode i is reset with seed SEED_BASE + i (the same as proctor train)")
-    parser.add_argument("--min-interval", type=float, default=0.0, help="seconds between evaluation starts")
-    parser.add_argument("--until-env-steps", type=int,
-                        help="exit once a version trained on at least this many env steps is evaluated")
-    parser.add_argument("--run-dir", default=_env("PROCTOR_EVALUATOR_RUN_DIR"),
-                        help="metrics.jsonl and learning_curve.png (default runs/up-{task}/evaluator)")
-    parser.add_argument("--id", default="0", help="liveliness id (P/alive/evaluator/{id})")
+    add_options(parser, EvaluatorConfig, EVALUATOR_OPTIONS)
+    add_options(parser, EvaluatorServiceOptions, SERVICE_OPTIONS)
     parser.add_argument("--router", help="Zenoh router endpoint (default $PROCTOR_ROUTER or tcp/127.0.0.1:7447)")
     parser.add_argument("--prefix", help="key prefix (default $PROCTOR_PREFIX or proctor)")
-    parser.add_argument("--query-timeout", type=float, default=3.0,
-                        help="seconds to wait for the learner's current weights at start")
-    parser.add_argument("--exit-wait", type=float, default=30.0,
-                        help="with --until-env-steps: after the last evaluation, wait up to this long for the "
-                             "learner's liveliness token to go (so the learner finishes first)")
-    parser.add_argument("--exit-grace", type=float, default=3.0,
-                        help="then this many more seconds (the learner process still tears down torch after "
-                             "its token goes; `proctor up` expects the learner to exit first)")
 
 
 def config_from_args(args) -> EvaluatorConfig:
-    return EvaluatorConfig(task=args.task, episodes=args.episodes, episode_steps=args.episode_steps,
-                           seed_base=args.seed_base, min_interval=args.min_interval,
-                           until_env_steps=args.until_env_steps, run_dir=args.run_dir, id=args.id,
-                           every_env_steps=args.every_env_steps).resolved()
+    return EvaluatorConfig(**option_values(args, EVALUATOR_OPTIONS)).resolved()
 
 
 def run(args, stop: threading.Event | None = None) -> int:
