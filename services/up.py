@@ -7,6 +7,15 @@ by `--actors N` copies of the first. Logs stream to stdout with a `[service]` pr
 `<run-dir>/logs/<service>.log`. The run ends when the learner exits (its --steps are done): the
 evaluator is given time for its last evaluation, then every other process is stopped
 (SIGTERM, then SIGKILL after a grace period). Ctrl-C stops everything the same way.
+
+Restarts follow each compose service's `restart:` (on-failure for every service but the station,
+the router included): a service that exits non-zero or is killed by a signal starts again with the
+same command and environment (the router on the same endpoint) after a backoff of 0.5 s doubling to
+10 s (back to 0.5 s once it ran 30 s), logged `[up] restarting NAME (exit CODE, attempt N)` and
+counted in `<run-dir>/restarts.json`; more than `--max-restarts` restarts of one service within
+`--restart-window` s stop the run with exit 1. `<run-dir>/pids.json` holds every service's
+current pid (and `up`'s own), rewritten at every restart. Services wait for the router as long as it
+takes (PROCTOR_ZENOH_CONNECT_TIMEOUT_MS=-1) and reconnect by themselves when it comes back.
 """
 from __future__ import annotations
 
