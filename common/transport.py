@@ -64,7 +64,7 @@ class TransportConfig:
         if password is None and env.get("PROCTOR_ZENOH_PASSWORD_FILE"):
             with open(env["PROCTOR_ZENOH_PASSWORD_FILE"]) as f:
                 password = f.read().strip()
-        base = cls(router=env.get("PROCTOR_ROUTER", DEFAULT_ENDPOINT), prefix=env.get("PROCTOR_PREFIX", "proctor"),
+        base = cls(router=env.get("PROCTOR_ROUTER") or DEFAULT_ENDPOINT, prefix=env.get("PROCTOR_PREFIX") or "proctor",
                    user=env.get("PROCTOR_ZENOH_USER"), password=password, tls_root_ca=env.get("PROCTOR_ZENOH_TLS_CA"))
         if env.get("PROCTOR_ZENOH_CONNECT_TIMEOUT_MS"):
             base.connect_timeout_ms = int(env["PROCTOR_ZENOH_CONNECT_TIMEOUT_MS"])

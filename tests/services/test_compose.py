@@ -22,11 +22,67 @@ def test_up_resolves_compose_services_with_replicated_actors():
     services = load_services(cfg, {"PROCTOR_TASK": "gauze_retrieve", "PROCTOR_STEPS": "123", "PROCTOR_RUN_DIR": "/r"})
     assert sorted(services) == ["actor-0", "actor-1", "actor-2", "evaluator", "learner", "station", "supervisor"]
     learner = services["learner"]["command"]
-    assert learner[:2] == ["proctor", "learner"] and "gauze_retrieve" in learner and "123" in learner
+    assert learner[:2] == ["proctor", "learner"]
+    assert services["learner"]["environment"]["PROCTOR_TASK"] == "gauze_retrieve"
+    assert services["learner"]["environment"]["PROCTOR_STEPS"] == "123"
     assert learner[learner.index("--run-dir") + 1] == "/r/learner"
     assert services["actor-2"]["command"][services["actor-2"]["command"].index("--actor-id") + 1] == "actor-2"
     for svc in services.values():
         assert svc["command"][1] in SERVICE_COMMANDS
+
+
+def parsed_service(name: str, services: dict, monkeypatch):
+    """The config a compose service would run with: its command parsed by its own main with its environment."""
+    import argparse
+    import importlib
+    import os
+
+    svc = services[name]
+    for key in [k for k in os.environ if k.startswith("PROCTOR_")]:
+        monkeypatch.delenv(key)
+    for key, value in svc["environment"].items():
+        if not key.startswith("PROCTOR_ZENOH_"):  # the container's credentials (checked above)
+            monkeypatch.setenv(key, value)
+    module = importlib.import_module(SERVICE_COMMANDS[svc["command"][1]][0])
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    out = module.config_from_args(parser.parse_args(svc["command"][2:]))
+    return out[0] if isinstance(out, tuple) else out
+
+
+def test_compose_defaults_are_the_codes(monkeypatch):
+    """With no variables set, every service runs the task spec's protocol: compose spells no default of its own."""
+    from common.tasks import task_spec
+
+    services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=1), {})
+    spec = task_spec("active_track")
+    learner = parsed_service("learner", services, monkeypatch)
+    assert (learner.task, learner.method, learner.steps, learner.seed) == ("active_track", "gail_sac", spec.steps, 0)
+    supervisor = parsed_service("supervisor", services, monkeypatch)
+    assert (supervisor.budget, supervisor.total_steps, supervisor.demo_steps) == (spec.budget, spec.steps, spec.demo_steps)
+    assert parsed_service("evaluator", services, monkeypatch).until_env_steps == spec.steps
+    actor = parsed_service("actor-0", services, monkeypatch)
+    assert (actor.task, actor.control_period, actor.publish_frames, actor.flow_control) == ("active_track", 0.05, True, True)
+
+
+def test_compose_variables_reach_every_service(monkeypatch):
+    from common.tasks import task_spec
+
+    env = {"PROCTOR_TASK": "gauze_retrieve", "PROCTOR_METHOD": "hi_sac", "PROCTOR_STEPS": "1234", "PROCTOR_SEED": "7",
+           "PROCTOR_CONTROL_PERIOD": "0", "PROCTOR_FRAMES": "off", "PROCTOR_RUN_DIR": "/r"}
+    services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=2), env)
+    learner = parsed_service("learner", services, monkeypatch)
+    assert (learner.task, learner.method, learner.steps, learner.seed) == ("gauze_retrieve", "hi_sac", 1234, 7)
+    supervisor = parsed_service("supervisor", services, monkeypatch)
+    spec = task_spec("gauze_retrieve")  # the task's budget and demonstration, not ActiveTrack's
+    assert (supervisor.budget, supervisor.total_steps, supervisor.demo_steps) == (spec.budget, 1234, spec.demo_steps)
+    evaluator = parsed_service("evaluator", services, monkeypatch)
+    assert (evaluator.task, evaluator.until_env_steps) == ("gauze_retrieve", 1234)
+    actor = parsed_service("actor-1", services, monkeypatch)
+    assert (actor.actor_id, actor.task, actor.seed, actor.control_period, actor.publish_frames) == \
+        ("actor-1", "gauze_retrieve", 7, 0.0, False)
+    services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=1), {**env, "PROCTOR_METHOD": "sac"})
+    assert parsed_service("supervisor", services, monkeypatch).budget == 0
 
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (Debian's package) not installed")
@@ -45,15 +101,6 @@ def test_compose_services_authenticate_as_their_role():
         assert services[name]["environment"]["PROCTOR_ZENOH_PASSWORD_FILE"] == "/run/secrets/zenoh_password"
 
 
-def test_actors_get_the_control_period_and_frames_from_the_variables():
-    def actor_flags(env):
-        command = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=2), env)["actor-1"]["command"]
-        return command[command.index("--control-period") + 1], command[command.index("--frames") + 1]
-
-    assert actor_flags({}) == ("0.05", "on")  # the camera is on for whoever looks; real time for a person
-    assert actor_flags({"PROCTOR_CONTROL_PERIOD": "0", "PROCTOR_FRAMES": "off"}) == ("0", "off")
-
-
 def test_up_flags_reach_the_actor_commands(tmp_path):
     import argparse
 
@@ -65,7 +112,7 @@ def test_up_flags_reach_the_actor_commands(tmp_path):
     assert (cfg.control_period, cfg.frames) == (0.05, True)
     cfg = up.config_from_args(parser.parse_args(["--compose", str(ROOT / "compose.yaml"), "--control-period", "0.1",
                                                  "--frames", "off"]))
-    command = load_services(cfg, up.compose_variables(cfg, tmp_path))["actor-0"]["command"]
-    assert command[command.index("--control-period") + 1] == "0.1" and command[command.index("--frames") + 1] == "off"
+    environment = load_services(cfg, up.compose_variables(cfg, tmp_path))["actor-0"]["environment"]
+    assert (environment["PROCTOR_CONTROL_PERIOD"], environment["PROCTOR_FRAMES"]) == ("0.1", "off")
     with pytest.raises(SystemExit, match="control-period"):
         up.config_from_args(parser.parse_args(["--control-period", "-1"]))
