@@ -36,6 +36,10 @@ from services.supervisor.node import sync_message
 
 log = logging.getLogger("proctor.supervisor")
 
+#: After a restart, seconds the budget (leases message) waits for every restored actor's first state,
+#: whose cumulative human_steps counts the steps taken since the last checkpoint, before it is published.
+RESTORE_SETTLE_S = 2.0
+
 #: Queued states kept at most (a stalled loop drops the oldest; budget counting uses env_steps deltas).
 MAX_QUEUED_STATES = 10_000
 
@@ -129,6 +133,7 @@ class SupervisorService:
         self._states: deque = deque(maxlen=MAX_QUEUED_STATES)
         self.latest: dict[str, dict] = {}
         self.published = {"control": 0, "leases": 0, "intervention": 0, "cmd": 0}
+        self._settle_until: float | None = None  # see budget_settled
         self.ready = threading.Event()
         """set once every Zenoh entity is declared (tests wait for it)"""
 
@@ -201,8 +206,9 @@ class SupervisorService:
                         if now >= next_republish:
                             next_republish = now + self.cfg.republish
                             self._publish_controls(self.sup.control_messages(now))
-                            self._leases_pub.put(encode("leases", self.sup.leases_message(now)))
-                            self.published["leases"] += 1
+                            if self.budget_settled(now):
+                                self._leases_pub.put(encode("leases", self.sup.leases_message(now)))
+                                self.published["leases"] += 1
                     except Exception as exc:  # never fatal: count, log, keep supervising
                         self.rejects.reject("internal_error", repr(exc))
                         log.exception("supervisor loop error")
@@ -216,6 +222,19 @@ class SupervisorService:
                     pub.undeclare()
         self.sup.close()
         return self.stats()
+
+    def budget_settled(self, now: float) -> bool:
+        """Whether the used steps may be published: always in a fresh run; after a restart once every
+        restored actor has reported a state (its steps since the last checkpoint are counted then) or
+        RESTORE_SETTLE_S have passed, so the published budget never goes back across a restart."""
+        restored = self.sup.restored
+        if not restored:
+            return True
+        if self._settle_until is None:
+            self._settle_until = now + RESTORE_SETTLE_S
+        if now >= self._settle_until or set(restored.get("epochs", {})) <= set(self.latest):
+            self._settle_until = -1.0
+        return self._settle_until < 0
 
     def _tick(self, now: float) -> None:
         if self.sync:
