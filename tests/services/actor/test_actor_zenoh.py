@@ -323,10 +323,12 @@ def test_frames_only_while_someone_subscribes(router, session, actor_factory):
         s = states.wait_for(lambda s: s["env_steps"] > 300, timeout=20, what="steps without a viewer")
         assert frames_count(s) == 0  # nobody looked: nothing rendered
         frames = Collector(session, K.frame("a1"), "frame")
-        f = frames.wait_for(lambda f: f["seq"] >= 11, timeout=20, what="twelve frames")
+        # twelve received (frames are latest-value data: a loaded host may drop one, so count by seq)
+        f = frames.wait_for(lambda f: len(frames.items) >= 12, timeout=20, what="twelve frames")
         assert f["image"].shape == (128, 128, 3) and f["image"].any()
         # (the first render builds the scene: slow) stamped after rendering, so they jitter a little
-        rate = 9 / (frames.items[11]["sent"] - frames.items[2]["sent"])
+        a, b = frames.items[2], frames.items[11]
+        rate = (b["seq"] - a["seq"]) / (b["sent"] - a["sent"])
         assert rate <= 11.0, rate  # bounded at 10/s although the actor steps at hundreds per second
         frames.sub.undeclare()
         # frames stop: the count stays put for a second of stepping
