@@ -138,3 +138,18 @@ def test_sigkilled_service_and_router_come_back_and_pids_json_follows(tmp_path):
     assert up.returncode == 0, out
     assert "[up] restarting sleeper (exit -9, attempt 1)" in out and "[up] restarting router (exit -9, attempt 1)" in out
     assert read_json(tmp_path / "run" / "restarts.json")["restarts"] == {"router": 1, "sleeper": 1}
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_stops_everything_and_restarts_nothing(tmp_path):
+    compose = compose_file(tmp_path, {"sleeper": ("on-failure", SLEEPER)})
+    up = start_up(tmp_path, compose)
+    pids = wait_for(lambda: read_json(tmp_path / "run" / "pids.json"), "pids.json")
+    up.send_signal(signal.SIGINT)
+    out = finish(up)
+    assert up.returncode == 130, out
+    assert "restarting" not in out
+    for name in ("sleeper", "router"):
+        with pytest.raises(ProcessLookupError):
+            os.kill(pids[name], 0)
+    assert json.loads((tmp_path / "run" / "exit_codes.json").read_text())["sleeper"] == -signal.SIGTERM
