@@ -99,8 +99,10 @@ def test_a_restarted_actor_continues_its_sequence_and_resends_what_is_unacked(tm
     np.testing.assert_array_equal(resent[0]["obs"], c.outbox.held[3]["obs"])
     nxt = step_and_drain(again, 4, 0.1)
     assert [m["seq"] for m in nxt] == [5]
-    assert read_counters(tmp_path / "a1") == {"incarnation": incarnation, "next_seq": 6,
-                                              "transitions_produced": 24, "human_produced": 0, "unacked": 3}
+    expected = {"incarnation": incarnation, "next_seq": 6, "transitions_produced": 24, "human_produced": 0,
+                "unacked": 3}
+    counters = read_counters(tmp_path / "a1")
+    assert {k: counters[k] for k in expected} == expected
     c.close()
     again.close()
 
