@@ -142,6 +142,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--batch-size", type=int, help="the learner's batch size (default: LearnerConfig's)")
     train.set_defaults(func=cmd_train)
 
+    chaos = sub.add_parser("chaos", help="fault injection against a live proctor up: kills, freezes, router "
+                                         "restarts; reports lost and duplicated transitions (JSON with --json)")
+    from proctor.chaos import add_arguments as chaos_arguments, run as chaos_run
+
+    chaos_arguments(chaos)
+    chaos.set_defaults(func=chaos_run)
+
     exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")
     exp.add_argument("name", choices=("active-track", "gauze-retrieve", "up-vs-train"),
                      help="up-vs-train: the ActiveTrack protocol in both topologies (proctor/up_vs_train.py)")

@@ -156,16 +156,21 @@ def read_counters(run_dir) -> dict:
     transitions_produced, human_produced, unacked batches. Reads the journal (cutting no tail)."""
     from common.journal import read_segment
 
-    state, held = None, set()
+    from common.protocol import decode
+
+    state, held = None, {}
     for path in sorted((Path(run_dir) / OUTBOX_DIR).glob("*.journal")):
         records, _ = read_segment(path.read_bytes())
         for r in records:
             body = msgpack.unpackb(r.payload, raw=False)
             state = body["state"]
             if body.get("batch") is not None:
-                held.add(int(msgpack.unpackb(body["batch"], raw=False)["seq"]))
+                msg = decode("transitions", body["batch"])
+                held[int(msg["seq"])] = (len(msg["reward"]), int(msg["human"].sum()))
     if state is None:
         return {}
+    unacked = {s: v for s, v in held.items() if s > state["acked"]}
     return {"incarnation": state["incarnation"], "next_seq": state["next_seq"],
             "transitions_produced": state["produced"], "human_produced": state["human"],
-            "unacked": len({s for s in held if s > state["acked"]})}
+            "unacked": len(unacked), "unacked_transitions": sum(n for n, _ in unacked.values()),
+            "unacked_human": sum(h for _, h in unacked.values())}

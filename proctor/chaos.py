@@ -1,0 +1,303 @@
+"""`proctor chaos`: fault injection against a live `proctor up`, and the count of what was lost.
+
+It runs `proctor up` (2 actors, no station: the oracle is the only human) twice with one seed:
+undisturbed first (unless `--no-baseline`), then under a seeded fault schedule:
+- `--kills N`: SIGKILL of a service drawn at random among the learner, supervisor, evaluator and
+  actors (never two kills of one service within `MIN_GAP_SAME_S`, so it is a crash, not a loop);
+- `--freezes F`: SIGSTOP of a random service for 0.5 to 3 s, then SIGCONT (a stalled process or a
+  partition);
+- `--router-restarts R`: SIGKILL of the router, which `proctor up` restarts on the same endpoint.
+
+Faults are spread over the undisturbed run's wall time (or `--duration-hint`), one every
+`span / faults` seconds from a few seconds in, and go on until all are done or the run ends.
+Targets come from `<run-dir>/pids.json`, which `proctor up` keeps current across restarts.
+
+Afterwards it counts, for each run, from the services' own durable files:
+- `transitions_produced`, `human_produced`: the actors' outbox counters (services/actor/outbox.py);
+- `transitions_in_replay`, `duplicates`: the learner's final checkpoint, where a duplicate is a
+  replay row equal to another (same actor, batch seq, observation, action and reward);
+- `lost` = produced - (in replay - duplicates), `human_lost` likewise for human transitions;
+- `human_steps`, `budget`, `final_return` from `<run-dir>/summary.json`, and `proctor up`'s exit code.
+
+It prints the chaos run's figures with the undisturbed run's under `undisturbed` and the ratio of
+the final returns (`--json`: one JSON object).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: seconds between two kills of the same service at least
+MIN_GAP_SAME_S = 15.0
+#: seconds after the start before the first fault (the services are still importing torch)
+WARMUP_S = 8.0
+
+
+@dataclass
+class ChaosConfig:
+    """One chaos experiment: the run (as `proctor up` flags) and the faults."""
+
+    task: str = "active_track"
+    """active_track or gauze_retrieve"""
+    method: str = "gail_sac"
+    """sac, hi_sac, ia_sac or gail_sac"""
+    steps: int = 6000
+    """env steps of each run"""
+    seed: int = 1
+    """the runs' seed and the fault schedule's"""
+    actors: int = 2
+    """actor processes"""
+    kills: int = 20
+    """SIGKILLs of random services (learner, supervisor, evaluator, actors)"""
+    freezes: int = 4
+    """SIGSTOP/SIGCONT of random services for 0.5 to 3 s"""
+    router_restarts: int = 2
+    """SIGKILLs of the router (proctor up restarts it on the same endpoint)"""
+    baseline: bool = True
+    """also run undisturbed with the same seed (the reference for the final return)"""
+    duration_hint: float | None = None
+    """seconds the run takes undisturbed (default: measured by the baseline run, else 240)"""
+    run_dir: str | None = None
+    """parent of the two runs' directories (default runs/chaos-{task}-s{seed}-{time})"""
+    insecure: bool = False
+    """run the router without authentication (the default is the secure deployment)"""
+    max_restarts: int = 50
+    """passed to proctor up: a chaos run restarts services often, but never in a tight loop"""
+
+
+@dataclass
+class Fault:
+    """One injected fault."""
+
+    at: float
+    kind: str
+    """kill, freeze or router"""
+    target: str
+    pid: int | None = None
+    duration: float = 0.0
+    done: bool = False
+    detail: str = ""
+
+
+def up_command(cfg: ChaosConfig, run_dir: Path) -> list[str]:
+    argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", str(cfg.actors), "--without", "station",
+            "--task", cfg.task, "--method", cfg.method, "--seed", str(cfg.seed), "--steps", str(cfg.steps),
+            "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml"), "--max-restarts", str(cfg.max_restarts)]
+    return argv + (["--insecure"] if cfg.insecure else [])
+
+
+def plan_faults(cfg: ChaosConfig, span: float, rng: random.Random) -> list[Fault]:
+    """The fault schedule: kinds shuffled, evenly spaced over `span` seconds after the warm-up."""
+    kinds = ["kill"] * cfg.kills + ["freeze"] * cfg.freezes + ["router"] * cfg.router_restarts
+    rng.shuffle(kinds)
+    if not kinds:
+        return []
+    gap = max(1.0, (span - WARMUP_S) / len(kinds))
+    return [Fault(at=WARMUP_S + i * gap + rng.uniform(0, gap / 2), kind=k, target="") for i, k in enumerate(kinds)]
+
+
+def read_pids(run_dir: Path) -> dict[str, int]:
+    try:
+        return {k: int(v) for k, v in json.loads((run_dir / "pids.json").read_text()).items() if k != "up"}
+    except (OSError, ValueError):
+        return {}
+
+
+def pick_target(fault: Fault, pids: dict[str, int], last_kill: dict[str, float], now: float,
+                rng: random.Random) -> str | None:
+    if fault.kind == "router":
+        return "router" if "router" in pids else None
+    names = sorted(n for n in pids if n != "router")
+    if fault.kind == "kill":
+        names = [n for n in names if now - last_kill.get(n, -1e9) >= MIN_GAP_SAME_S]
+    return rng.choice(names) if names else None
+
+
+def inject(fault: Fault, pid: int, rng: random.Random, log) -> None:
+    """Deliver one fault to `pid` (a freeze blocks for its duration)."""
+    fault.pid = pid
+    try:
+        if fault.kind == "freeze":
+            fault.duration = round(rng.uniform(0.5, 3.0), 2)
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(fault.duration)
+            os.kill(pid, signal.SIGCONT)
+        else:
+            os.kill(pid, signal.SIGKILL)
+        fault.done = True
+    except ProcessLookupError:
+        fault.detail = "process gone before the signal"
+    log(f"[chaos] {fault.kind} {fault.target} (pid {pid})" + (f" for {fault.duration} s" if fault.duration else "")
+        + (f": {fault.detail}" if fault.detail else ""))
+
+
+def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: random.Random, log) -> tuple[int, float]:
+    """Start `proctor up`, deliver `faults` on their schedule; returns (exit code, wall seconds)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    with (run_dir.parent / f"{run_dir.name}.log").open("w") as out:
+        proc = subprocess.Popen(up_command(cfg, run_dir), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+        last_kill: dict[str, float] = {}
+        pending = list(faults)
+        while proc.poll() is None:
+            now = time.monotonic() - t0
+            if pending and now >= pending[0].at:
+                fault = pending[0]
+                pids = read_pids(run_dir)
+                target = pick_target(fault, pids, last_kill, now, rng)
+                if target is None:  # nothing eligible yet: try again shortly
+                    fault.at = now + 1.0
+                    continue
+                pending.pop(0)
+                fault.target = target
+                inject(fault, pids[target], rng, log)
+                if fault.kind == "kill":
+                    last_kill[target] = now
+                continue
+            time.sleep(0.2)
+        for fault in pending:
+            fault.detail = "the run ended first"
+    return proc.returncode, time.monotonic() - t0
+
+
+def replay_figures(run_dir: Path) -> dict:
+    """transitions_in_replay, human_in_replay and duplicates from the learner's final checkpoint."""
+    import hashlib
+
+    import numpy as np
+    import torch
+
+    path = run_dir / "learner" / "learner.pt"
+    if not path.exists():
+        return {"transitions_in_replay": 0, "human_in_replay": 0, "duplicates": 0, "human_duplicates": 0,
+                "after_done_batches": 0}
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    replay = state["learner"]["replay"]
+    out = {"transitions_in_replay": 0, "human_in_replay": 0, "duplicates": 0, "human_duplicates": 0,
+           "after_done_batches": int(state.get("counters", {}).get("after_done", 0))}
+    seen: set[bytes] = set()
+    for part in ("agent", "human"):
+        data = {k: np.asarray(v) for k, v in replay[part]["data"].items()}
+        n = int(replay[part]["size"])
+        rows = [data[k][:n].reshape(n, -1).astype(np.float64) for k in ("actor_id", "seq", "obs", "action", "reward")]
+        packed = np.ascontiguousarray(np.concatenate(rows, axis=1))
+        human = np.asarray(data["human"][:n]).astype(bool).reshape(n)
+        for i in range(n):
+            key = hashlib.blake2b(packed[i].tobytes(), digest_size=16).digest()
+            if key in seen:
+                out["duplicates"] += 1
+                out["human_duplicates"] += int(human[i])
+            seen.add(key)
+        out["transitions_in_replay"] += n
+        out["human_in_replay"] += int(human.sum())
+    return out
+
+
+def actor_figures(run_dir: Path) -> dict:
+    from services.actor.outbox import read_counters
+
+    out = {"transitions_produced": 0, "human_produced": 0, "unacked": 0, "unacked_transitions": 0, "unacked_human": 0}
+    for d in sorted((run_dir / "actors").glob("*")):
+        c = read_counters(d)
+        for k in out:
+            out[k] += int(c.get(k, 0))
+    return out
+
+
+def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
+    summary = {}
+    if (run_dir / "summary.json").exists():
+        summary = json.loads((run_dir / "summary.json").read_text())
+    restarts = {}
+    if (run_dir / "restarts.json").exists():
+        restarts = json.loads((run_dir / "restarts.json").read_text()).get("restarts", {})
+    a, r = actor_figures(run_dir), replay_figures(run_dir)
+    unique, unique_human = r["transitions_in_replay"] - r["duplicates"], r["human_in_replay"] - r["human_duplicates"]
+    # The actors' last batches can cross the run's end: the finished learner declines them (counted
+    # `after_done`) and they stay unacknowledged. Those are beyond the run, not lost.
+    ended = bool(summary.get("complete")) and r["after_done_batches"] >= a["unacked"]
+    after_end, human_after_end = (a["unacked_transitions"], a["unacked_human"]) if ended else (0, 0)
+    return {
+        "transitions_produced": a["transitions_produced"], "transitions_in_replay": r["transitions_in_replay"],
+        "lost": a["transitions_produced"] - unique - after_end, "duplicates": r["duplicates"],
+        "after_end": after_end, "human_produced": a["human_produced"], "human_in_replay": r["human_in_replay"],
+        "human_lost": a["human_produced"] - unique_human - human_after_end,
+        "human_steps": summary.get("human_steps"), "budget": summary.get("budget"),
+        "exit_code": code, "final_return": summary.get("final_return"), "complete": summary.get("complete"),
+        "env_steps": summary.get("env_steps"), "restarts": restarts, "unacked_at_end": a["unacked"],
+        "wall_s": round(wall_s, 1), "run_dir": str(run_dir),
+    }
+
+
+def run_chaos(cfg: ChaosConfig, log=print) -> dict:
+    base = Path(cfg.run_dir or f"runs/chaos-{cfg.task}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    rng = random.Random(cfg.seed)
+    undisturbed = None
+    span = cfg.duration_hint
+    if cfg.baseline:
+        log(f"[chaos] undisturbed run -> {base / 'undisturbed'}")
+        code, wall = run_under_faults(cfg, base / "undisturbed", [], rng, log)
+        undisturbed = run_figures(base / "undisturbed", code, wall)
+        span = span or wall
+    span = span or 240.0
+    faults = plan_faults(cfg, span, rng)
+    log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults over {span:.0f} s")
+    code, wall = run_under_faults(cfg, base / "chaos", faults, rng, log)
+    report = run_figures(base / "chaos", code, wall)
+    report.update({
+        "kills": sum(f.done for f in faults if f.kind == "kill"),
+        "freezes": sum(f.done for f in faults if f.kind == "freeze"),
+        "router_restarts": sum(f.done for f in faults if f.kind == "router"),
+        "faults": [asdict(f) for f in faults], "config": asdict(cfg),
+    })
+    if undisturbed is not None:
+        report["undisturbed"] = undisturbed
+        if undisturbed["final_return"] and report["final_return"] is not None:
+            report["return_ratio"] = round(report["final_return"] / undisturbed["final_return"], 4)
+    (base / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from common.config import add_options
+
+    add_options(parser, ChaosConfig, CHAOS_OPTIONS)
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
+
+
+def _options():
+    from common.config import Option
+    from common.tasks import METHODS, TASK_NAMES
+
+    return (Option("task", choices=TASK_NAMES), Option("method", choices=METHODS), Option("steps"), Option("seed"),
+            Option("actors"), Option("kills"), Option("freezes"), Option("router_restarts"), Option("baseline"),
+            Option("duration_hint"), Option("run_dir"), Option("insecure"), Option("max_restarts"))
+
+
+CHAOS_OPTIONS = _options()
+
+
+def run(args) -> int:
+    from common.config import option_values
+
+    cfg = ChaosConfig(**option_values(args, CHAOS_OPTIONS))
+    report = run_chaos(cfg, log=(lambda m: print(m, file=sys.stderr, flush=True)) if args.json else print)
+    if args.json:
+        print(json.dumps({k: v for k, v in report.items() if k not in ("faults", "config")}))
+    else:
+        keys = ("kills", "freezes", "router_restarts", "transitions_produced", "transitions_in_replay", "lost",
+                "duplicates", "human_produced", "human_lost", "human_steps", "budget", "exit_code", "final_return")
+        for k in keys:
+            print(f"{k:>24}: {report.get(k)}" + (f"   (undisturbed {report['undisturbed'].get(k)})"
+                                                  if "undisturbed" in report and k in report["undisturbed"] else ""))
+    ok = report["exit_code"] == 0 and report["lost"] == 0 and report["duplicates"] == 0 and report["human_lost"] == 0
+    return 0 if ok else 1

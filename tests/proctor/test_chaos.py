@@ -1,0 +1,40 @@
+"""`proctor chaos`: a short round of kills, a freeze and a router restart against a real `proctor up`."""
+import json
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from proctor.chaos import ChaosConfig, plan_faults
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_fault_schedule_is_seeded_and_spread_over_the_run():
+    cfg = ChaosConfig(kills=6, freezes=2, router_restarts=1)
+    a, b = plan_faults(cfg, 120.0, random.Random(3)), plan_faults(cfg, 120.0, random.Random(3))
+    assert [(f.at, f.kind) for f in a] == [(f.at, f.kind) for f in b]
+    assert sorted(f.kind for f in a) == ["freeze"] * 2 + ["kill"] * 6 + ["router"]
+    times = [f.at for f in a]
+    assert times == sorted(times) and times[0] >= 8.0 and times[-1] <= 120.0
+
+
+@pytest.mark.timeout(900)
+def test_a_short_chaos_round_loses_nothing(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "proctor.cli", "chaos", "--steps", "1200", "--kills", "3", "--freezes", "1",
+         "--router-restarts", "1", "--no-baseline", "--duration-hint", "60", "--seed", "2", "--insecure",
+         "--run-dir", str(tmp_path), "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=880)
+    assert out.stdout.strip(), out.stderr[-3000:]
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["kills"] >= 3 and report["router_restarts"] == 1 and report["freezes"] == 1, report
+    assert report["exit_code"] == 0, (tmp_path / "chaos.log").read_text()[-3000:]
+    assert report["transitions_produced"] >= 1200
+    assert (report["lost"], report["duplicates"], report["human_lost"]) == (0, 0, 0), report
+    assert report["human_produced"] > 0 and report["human_steps"] <= report["budget"]
+    restarts = json.loads((tmp_path / "chaos" / "restarts.json").read_text())["restarts"]
+    assert sum(restarts.values()) >= 4  # every kill and the router's restart were restarts of proctor up
+    assert out.returncode == 0
