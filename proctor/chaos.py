@@ -136,6 +136,7 @@ def inject(fault: Fault, pid: int, rng: random.Random, log) -> None:
         fault.done = True
     except ProcessLookupError:
         fault.detail = "process gone before the signal"
+        fault.pid = None
     log(f"[chaos] {fault.kind} {fault.target} (pid {pid})" + (f" for {fault.duration} s" if fault.duration else "")
         + (f": {fault.detail}" if fault.detail else ""))
 
@@ -157,9 +158,12 @@ def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: 
                 if target is None:  # nothing eligible yet: try again shortly
                     fault.at = now + 1.0
                     continue
-                pending.pop(0)
                 fault.target = target
                 inject(fault, pids[target], rng, log)
+                if not fault.done:  # the pid had just exited (a restart under way): try again shortly
+                    fault.at = now + 1.0
+                    continue
+                pending.pop(0)
                 if fault.kind == "kill":
                     last_kill[target] = now
                 continue

@@ -25,7 +25,7 @@ def test_the_fault_schedule_is_seeded_and_spread_over_the_run():
 def test_a_short_chaos_round_loses_nothing(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "proctor.cli", "chaos", "--steps", "1200", "--kills", "3", "--freezes", "1",
-         "--router-restarts", "1", "--no-baseline", "--duration-hint", "60", "--seed", "2", "--insecure",
+         "--router-restarts", "1", "--no-baseline", "--duration-hint", "45", "--seed", "2", "--insecure",
          "--run-dir", str(tmp_path), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=880)
     assert out.stdout.strip(), out.stderr[-3000:]
