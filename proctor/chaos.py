@@ -124,7 +124,7 @@ def pick_target(fault: Fault, pids: dict[str, int], last_kill: dict[str, float],
 
 def inject(fault: Fault, pid: int, rng: random.Random, log) -> None:
     """Deliver one fault to `pid` (a freeze blocks for its duration)."""
-    fault.pid = pid
+    fault.pid, fault.detail = pid, ""
     try:
         if fault.kind == "freeze":
             fault.duration = round(rng.uniform(0.5, 3.0), 2)
