@@ -27,7 +27,10 @@ Control (docs/architecture.md, "Control of an actor")
   that slot, so it is never late for having been early. The actor then stops stepping (the robot
   does not move), drops any pending command, reports `mode: hold` and rejects further commands of
   that epoch (`not_human_mode`). Only a fresh grant (a control with a higher epoch: human again,
-  or agent) releases it.
+  or agent) releases it. `check_watchdog(now)` applies the watchdog alone (the shell's watchdog
+  thread calls it at the deadline, holding the shell's lock: the one exception to "one thread");
+  `state.info.hold` says when the deadline passed (`due`), when the actor latched (`at`, wall
+  clock) and how late (`late_ms`).
 - **Pacing (real time where a person is involved).** While a person's station drives (human mode,
   any station but the supervisor's oracle) or watches (a liveliness token `P/actor/{id}/watch/{station}`,
   fed in by `on_watch`), env steps are `control_period` apart (the task's 0.05 s), on a grid: a
@@ -223,6 +226,9 @@ class ActorCore:
         self.epoch = 0
         self.station = NO_STATION
         self.held = False  # watchdog latched in human mode
+        self.hold_record: dict | None = None
+        """the latest latch of `held`: `by` (watchdog, let_go), wall times `at` (latched) and `due`
+        (when the deadline passed), `late_ms` (at - due, on the monotonic clock); None since a grant"""
         self.grant_time: float | None = None
         self.armed_at: float | None = None  # watchdog reference: grant, last accepted cmd, last human step
         self.last_seq: int | None = None  # last accepted cmd seq of this epoch
@@ -333,6 +339,7 @@ class ActorCore:
         # a fresh grant: forget the old epoch's commands, arm the watchdog
         self.epoch, self.control_mode, self.station = epoch, mode, station
         self.held = False
+        self.hold_record = None
         self.last_seq = None
         self.last_cmd_time = None
         self.pending_action = None
@@ -397,11 +404,26 @@ class ActorCore:
             return max(self.armed_at, self.next_step_at)
         return self.armed_at
 
-    def _check_deadline(self, now: float) -> None:
+    def _check_deadline(self, now: float) -> bool:
+        """Latch hold if the watchdog's deadline has passed at `now`; True if it latched now."""
         if self.control_mode == "human" and not self.held and now - self._watchdog_reference() > self.cfg.deadline:
-            self.held = True
-            self.pending_action = None
-            self.stats["holds"] += 1
+            self._latch_hold(now, due=self._watchdog_reference() + self.cfg.deadline, by="watchdog")
+            return True
+        return False
+
+    def check_watchdog(self, now: float) -> bool:
+        """Apply the watchdog at `now` (the shell's watchdog thread calls it at the deadline); True if
+        the actor latched hold now."""
+        return self._check_deadline(now)
+
+    def _latch_hold(self, now: float, due: float, by: str) -> None:
+        """Hold: stop stepping, drop the pending command, and record when (`hold_record`)."""
+        self.held = True
+        self.pending_action = None
+        self.stats["holds"] += 1
+        wall = self._wall()
+        self.hold_record = {"by": by, "at": wall, "due": wall - (now - due), "late_ms": 1e3 * (now - due)}
+
 
     def watchdog_remaining(self, now: float) -> float | None:
         """Seconds until the watchdog fires (human mode, not held), else None."""
@@ -502,8 +524,8 @@ class ActorCore:
             action, human = self._agent_action(), False
         self._step(action, human, now)
         if human and let_go:  # the operator let go: this was the stop command; hold now, not at the deadline
-            self.held, self.pending_last = True, False
-            self.stats["holds"] += 1
+            self.pending_last = False
+            self._latch_hold(now, due=now, by="let_go")
             self.stats["let_go"] += 1
         self._schedule_next_step(now)
         self.flow_used += 1
@@ -673,6 +695,7 @@ class ActorCore:
             "step_period": self.step_period,
             "watchers": len(self.watchers),
             "help": self.control_mode == "agent" and self.needs_help,
+            "hold": dict(self.hold_record) if self.held and self.hold_record else None,
         })
         msg = {
             "actor": self.cfg.actor_id, "seq": self.state_seq, "sent": self._wall(), "task": self.task,
