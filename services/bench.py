@@ -15,7 +15,9 @@ Every part runs real services as separate processes on loopback (an embedded `pr
   the grant, sends its first command and waits for the actor's state saying it applied it; latency
   = first command applied (as seen by the station) − request sent;
 - hold: after some commands the station goes silent; latency = the actor's state showing `hold` −
-  the last command sent (the actor's deadline is part of it; its value is reported beside).
+  the last command sent (the actor's deadline is part of it; its value is reported beside);
+- hold under load (`--parts hold --load N`): the same stall, measured on the actor's own latch
+  time and at the station, unloaded and with N CPU burners, interleaved (section below).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from contextlib import contextmanager, redirect_stdout
 from pathlib import Path
 
@@ -301,8 +304,177 @@ def bench_takeover(endpoint: str, prefix: str, trials: int, deadline: float, log
             {"deadline_ms": 1e3 * deadline, **_summary_ms(holds)})
 
 
+# --------------------------------------------------------------------------- hold under load
+#
+# `proctor bench transport --parts hold [--load N] --json`. A station stalls after a few commands;
+# three figures per stall, all relative to the last command the station sent (`last_sent`, wall
+# clock, this host) minus the actor's deadline, so 0 is "held exactly at the deadline":
+# - `latched_ms`: the actor's own latch time (`state.info.hold.at`, its wall clock) − last_sent − deadline:
+#   what the robot does (it stops stepping at the latch);
+# - `observed_ms`: the station's receipt of the first `hold` state − last_sent − deadline: what the
+#   station sees (adds the state's way back through the router);
+# - `actor_late_ms`: the latch − when the actor's watchdog was due (`info.hold.late_ms`, the actor's
+#   monotonic clock): the actor's own lateness, without the command's way in.
+# With `load` > 0, `load` CPU-burning processes run during every other stall (SIGCONT) and are
+# stopped (SIGSTOP) during the others: "unloaded" and "loaded" are measured side by side in one
+# run, interleaved, under the same background.
+
+BURNER = "while True:\n    pass\n"
+
+
+def _summary_percentiles(xs_ms) -> dict:
+    xs = [float(x) for x in xs_ms]
+    return {"n": len(xs), **{f"p{q}_ms": round(_pct(xs, q), 2) for q in (50, 90, 99)},
+            "max_ms": round(max(xs), 2) if xs else None}
+
+
+@contextmanager
+def cpu_burners(n: int):
+    """`n` processes spinning a core each (pure Python, normal priority), started stopped;
+    yields a function `set_load(on)` that continues (SIGCONT) or stops (SIGSTOP) them all."""
+    import signal
+
+    procs = [subprocess.Popen([sys.executable, "-c", BURNER], start_new_session=True) for _ in range(n)]
+
+    def set_load(on: bool) -> None:
+        for p in procs:
+            p.send_signal(signal.SIGCONT if on else signal.SIGSTOP)
+
+    try:
+        set_load(False)
+        yield set_load
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(10)
+
+
+class _StateLog:
+    """The actor's states with their receipt wall time; `wait(pred)` returns the first new match."""
+
+    def __init__(self, session, key: str):
+        from common.protocol import decode
+
+        self.items: list[tuple[float, dict]] = []
+        self.cond = threading.Condition()
+        self._decode = decode
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        t = time.time()
+        msg = self._decode("state", sample.payload.to_bytes())
+        with self.cond:
+            self.items.append((t, msg))
+            self.cond.notify_all()
+
+    def mark(self) -> int:
+        with self.cond:
+            return len(self.items)
+
+    def wait(self, pred, since: int, timeout: float = 5.0) -> tuple[float, dict]:
+        end = time.monotonic() + timeout
+        with self.cond:
+            while True:
+                for t, m in self.items[since:]:
+                    if pred(m):
+                        return t, m
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError("the actor's state never matched")
+                self.cond.wait(min(left, 0.05))
+
+
+def stall_trial(session, keys, states: _StateLog, cmd_pub, actor: str, station_id: str, commands: int = 5) -> dict:
+    """Take `actor` over through the supervisor, send `commands` commands (each answering the state
+    after the previous one was applied), stall, wait for the hold, release; returns the stall's
+    figures (seconds; see the section comment)."""
+    from common.protocol import decode, encode
+    from services.teleop.station import StationCore
+
+    st = StationCore(station_id, actor)
+    mark = states.mark()
+    replies = list(session.get(keys.takeover, payload=encode("takeover", st.takeover_message()), timeout=2.0))
+    reply = decode("lease_reply", replies[0].ok.payload)
+    if not st.on_lease_reply(reply, time.monotonic()):
+        raise RuntimeError(f"takeover refused: {reply['reason']}")
+    epoch = st.epoch
+    try:
+        _, state = states.wait(lambda m: m["mode"] == "human" and m["epoch"] == epoch, mark)
+        last_sent = None
+        for _ in range(commands):
+            if not st.ready(state):
+                break
+            msg = st.cmd_message(np.zeros(3, np.float32), state)
+            mark = states.mark()
+            last_sent = time.time()
+            cmd_pub.put(encode("cmd", msg))
+            _, state = states.wait(lambda m: m["epoch"] == epoch and (
+                m["info"].get("last_cmd_seq", -1) >= msg["seq"] or m["mode"] == "hold"), mark)
+            if state["mode"] == "hold":
+                raise TimeoutError("held while commands came")  # a stall before the stall: not measured
+        t_seen, held = states.wait(lambda m: m["mode"] == "hold" and m["epoch"] == epoch, mark)
+    finally:
+        mark = states.mark()
+        session.get(keys.release, payload=encode("release", st.release_message()), timeout=2.0)
+    states.wait(lambda m: m["mode"] == "agent" and m["epoch"] > epoch, mark)
+    hold = held["info"].get("hold") or {}
+    return {"last_sent": last_sent, "seen": t_seen, "deadline": float(held["info"]["deadline"]),
+            "at": hold.get("at"), "late_ms": hold.get("late_ms"), "by": hold.get("by")}
+
+
+def _stall_figures(trials: list[dict]) -> dict:
+    def rel(t, key):
+        return 1e3 * (t[key] - t["last_sent"] - t["deadline"])
+
+    with_latch = [t for t in trials if t["at"] is not None]
+    return {
+        "latched": _summary_percentiles([rel(t, "at") for t in with_latch]),
+        "observed": _summary_percentiles([rel(t, "seen") for t in trials]),
+        "actor_late": _summary_percentiles([t["late_ms"] for t in with_latch]),
+        "by": dict(sorted(Counter(t["by"] for t in trials).items(), key=lambda kv: str(kv[0]))),
+    }
+
+
+def bench_hold(endpoint: str, prefix: str, trials: int, deadline: float, load: int, log_dir: Path,
+               actor_args: tuple = ()) -> dict:
+    """`trials` stalls per condition (unloaded; with `load` > 0 also loaded, interleaved) against a
+    real supervisor (no oracle) and actor (its stream journaled in a run dir, as under proctor up)."""
+    import zenoh
+
+    from common.protocol import Keys
+    from common.transport import TransportConfig, open_session
+
+    K = Keys(prefix)
+    actor = "hold-actor"
+    sup_argv = ("supervisor", "--router", endpoint, "--prefix", prefix, "--no-oracle", "--ttl", "5",
+                "--run-dir", str(log_dir / "hold-supervisor"))
+    actor_argv = ("actor", "--actor-id", actor, "--router", endpoint, "--prefix", prefix, "--deadline", str(deadline),
+                  "--step-rate", "200", "--run-dir", str(log_dir / "hold-actor"), *actor_args)
+    conditions = ["unloaded", "loaded"] if load > 0 else ["unloaded"]
+    results: dict[str, list[dict]] = {c: [] for c in conditions}
+    failed: Counter = Counter()
+    with _processes(sup_argv, actor_argv, log_dir=log_dir), cpu_burners(load) as set_load, \
+            open_session(TransportConfig(router=endpoint, prefix=prefix)) as s:
+        _wait_alive(s, K.alive("supervisor", "*"))
+        _wait_alive(s, K.alive("actor", actor))
+        states = _StateLog(s, K.state(actor))
+        cmd_pub = s.declare_publisher(K.cmd(actor), congestion_control=zenoh.CongestionControl.BLOCK,
+                                      reliability=zenoh.Reliability.RELIABLE, express=True)
+        for i in range(trials * len(conditions)):
+            condition = conditions[i % len(conditions)]
+            set_load(condition == "loaded")
+            try:
+                results[condition].append(stall_trial(s, K, states, cmd_pub, actor, f"hold-station-{i}"))
+            except TimeoutError:
+                failed[condition] += 1
+        set_load(False)
+    return {"deadline_ms": 1e3 * deadline, "trials": trials, "load_processes": load, "failed_trials": dict(failed),
+            **{c: _stall_figures(ts) for c, ts in results.items()}}
+
+
 def bench_transport(actors: int = 2, batches: int = 2000, batch: int = 64, weights_broadcasts: int = 30,
-                    takeover_trials: int = 30, deadline: float = 0.1, parts=("ingest", "weights", "takeover")) -> dict:
+                    takeover_trials: int = 30, deadline: float = 0.1, parts=("ingest", "weights", "takeover"),
+                    load: int = 0, actor_args: tuple = ()) -> dict:
     from common.transport import free_tcp_endpoint
 
     prefix = "bench"
@@ -318,6 +490,9 @@ def bench_transport(actors: int = 2, batches: int = 2000, batch: int = 64, weigh
                 result["weights"] = bench_weights(endpoint, prefix, actors, weights_broadcasts)
             if "takeover" in parts:
                 result["takeover"], result["hold"] = bench_takeover(endpoint, prefix, takeover_trials, deadline, log_dir)
+            if "hold" in parts:
+                result["hold_under_load"] = bench_hold(endpoint, prefix, takeover_trials, deadline, load, log_dir,
+                                                       actor_args)
     return result
 
 
