@@ -73,7 +73,7 @@ def cmd_bench_transport(args) -> int:
     parts = tuple(args.parts.split(","))
     result = bench_transport(actors=args.actors, batches=args.batches, batch=args.batch,
                              weights_broadcasts=args.broadcasts, takeover_trials=args.trials,
-                             deadline=args.deadline, parts=parts)
+                             deadline=args.deadline, parts=parts, load=args.load)
     _emit(result, args.json)
     return 0
 
@@ -191,7 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--broadcasts", type=int, default=30, help="weight broadcasts (~1 MB each)")
     tr.add_argument("--trials", type=int, default=30, help="takeovers (each followed by a stall)")
     tr.add_argument("--deadline", type=float, default=0.1, help="the actor's command deadline (s)")
-    tr.add_argument("--parts", default="ingest,weights,takeover")
+    tr.add_argument("--parts", default="ingest,weights,takeover", help="any of ingest,weights,takeover,hold")
+    tr.add_argument("--load", type=int, default=0, help="hold part: CPU-burning processes during every other stall")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=cmd_bench_transport)
     stn = bench_sub.add_parser("stations", help="per device (joystick, keyboard, MTM): takeover -> first human step "
