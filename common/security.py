@@ -14,6 +14,7 @@ deployment's prefix), and nothing else, on any key.
 | watcher    | -                                      | `P/evaluator/metrics`, `P/supervisor/leases` | - |
 | station    | `P/actor/*/cmd`, `P/supervisor/heartbeat`, device keys | `P/actor/*/state`, `control`, `frame`, device keys | queries `takeover`, `release`, device keys; tokens `P/alive/station/*`, `P/actor/*/watch/*`; asks for `P/alive/supervisor/*` |
 | bridge     | device keys                            | -                                  | serves device keys (a bridge's cache) |
+| dashboard  | `P/actor/*/cmd`, `P/supervisor/heartbeat` (its browser stations) | `P/evaluator/metrics`, `P/supervisor/leases`, `interventions`, `P/learner/stats`, `P/actor/*/state`, `control`, `frame` | queries `takeover`, `release`; tokens `P/alive/dashboard/*`, `P/alive/station/*`, `P/actor/*/watch/*`; asks for `P/alive/supervisor/*` |
 
 Device keys (`DEVICE_KEYS`) are the dVRK MTMs' CRTK and console topics in both key layouts of
 services/teleop/mtm.py (zenoh-bridge-ros2dds `[ns/]MTMR/...`, rmw_zenoh `{domain}/[ns/]MTMR/.../
@@ -43,7 +44,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 #: user names of the roles; stations are listed separately (any number of them)
-SERVICE_USERS = ("router", "learner", "supervisor", "evaluator", "actor", "watcher", "bridge")
+SERVICE_USERS = ("router", "learner", "supervisor", "evaluator", "actor", "watcher", "bridge", "dashboard")
+#: the dashboard's web login (services/dashboard): a user of the web page, not of the router
+DASHBOARD_WEB_USER = "researcher"
+DASHBOARD_WEB_PASSWORD_FILE = "dashboard-web.password"
 DEFAULT_STATIONS = ("station",)
 #: the MTMs' and the console's ROS 2 topics in both layouts, any namespace or domain in front
 DEVICE_KEYS = ("**/MTMR/**", "**/MTML/**", "**/console/**")
@@ -112,6 +116,12 @@ def role_grants(prefix: str = "proctor") -> dict[str, list[Grant]]:
                     *v["declares_token"](f"{P}/alive/station/*", f"{actor}/watch/*"),
                     *v["asks_tokens"](f"{P}/alive/supervisor/*")],
         "bridge": [*v["puts"](*DEVICE_KEYS), *v["serves"](*DEVICE_KEYS)],
+        "dashboard": [*v["puts"](f"{actor}/cmd", f"{P}/supervisor/heartbeat"),
+                      *v["subscribes"](f"{P}/evaluator/metrics", f"{P}/supervisor/leases", f"{P}/supervisor/interventions",
+                                       f"{P}/learner/stats", f"{actor}/state", f"{actor}/control", f"{actor}/frame"),
+                      *v["queries"](f"{P}/supervisor/takeover", f"{P}/supervisor/release"),
+                      *v["declares_token"](f"{P}/alive/dashboard/*", f"{P}/alive/station/*", f"{actor}/watch/*"),
+                      *v["asks_tokens"](f"{P}/alive/supervisor/*")],
     }
     return roles
 
@@ -126,7 +136,7 @@ def role_denials(prefix: str = "proctor") -> dict[str, list[Grant]]:
 
 def role_users(stations=DEFAULT_STATIONS) -> dict[str, list[str]]:
     """role -> the user names that have it (a station role per station user name)."""
-    users = {role: [role] for role in ("actor", "learner", "supervisor", "evaluator", "watcher", "bridge")}
+    users = {role: [role] for role in ("actor", "learner", "supervisor", "evaluator", "watcher", "bridge", "dashboard")}
     users["station"] = list(stations)
     return users
 
@@ -216,6 +226,9 @@ def write_deployment_secrets(directory, prefix: str = "proctor", stations=DEFAUL
         files[user] = str(path)
     credentials = d / "credentials.txt"
     _write_private(credentials, "".join(f"{u}:{p}\n" for u, p in passwords.items() if u != "router"))
+    # the dashboard page's login (user DASHBOARD_WEB_USER): never a router user
+    files["dashboard-web"] = str(d / DASHBOARD_WEB_PASSWORD_FILE)
+    _write_private(d / DASHBOARD_WEB_PASSWORD_FILE, secrets.token_urlsafe(18) + "\n")
     tls = write_tls_files(d, tuple(tls_hosts)) if tls_hosts else {}
     conf = router_secure_config(listen, credentials_path_in_router or str(credentials), passwords["router"], prefix,
                                 stations, tls.get("certificate"), tls.get("private_key"))
