@@ -3,10 +3,26 @@
 Ou & Tavakoli (ISMR 2023) section V.A.2: the PSM moves in a 2-D plane with its end-effector
 orientation locked, starts at a random position, acts with (move in the plane, open/close the jaw)
 and gets a sparse reward of 100 when the gauze is lifted above a height. SurRoL's GauzeRetrieve
-(../shared/notes/surrol.md, section 2) supplies the rest: the gauze (rigid box, mass 0.05, friction
-1.0), the jaw (40° open, boxes 1.4 x 10.2 x 1.8 mm), 1 cm of tool motion per step at |a| = 1, the
-grasp rule (fixed constraint once both jaws touch and the gauze is lifted 2.5 mm) and 50-step
-episodes. No SurRoL code or asset is used: the PSM is built from primitives and the dVRK
+(../shared/notes/surrol.md, section 2; med-air/SurRoL a903fa6 `surrol/tasks/gauze_retrieve.py`,
+`psm_env.py`) supplies the rest: the gauze (rigid box, mass 0.05, friction 1.0), the jaw (40° open,
+boxes 1.4 x 10.2 x 1.8 mm), 1 cm of tool motion per step at |a| = 1, the grasp rule (fixed
+constraint once both jaws touch and the gauze is lifted 2.5 mm), 50-step episodes and, since issue
+11, its difficulty:
+
+- **workspace**: SurRoL's `WORKSPACE_LIMITS1` with the margins of its commanded-position clip, in the
+  tool's plane: tip x in [-5.4, 5.4] cm, z up to 8.25 cm above the tray (SurRoL: x 0.50..0.60 m
+  -+ 4 mm, tip z up to 0.745 + 0.016 m; the tray surface is at 0.67846 m); the PSM's remote centre
+  where SurRoL's PSM1 has it, (-4.29, 7.36, 17.39) cm from the workspace centre on the tray;
+- **gauze randomisation**: SurRoL's U(-1, 1) cm along x (`(rand - 0.5) * 0.1` scaled); SurRoL's equal
+  y noise would put the gauze out of reach of a tool in the x-z plane, so y keeps a 0.5 mm jitter;
+- **lift height**: SurRoL's goal height, 4.52 cm above the resting gauze (goal z = ws z max - 0.03 x 5
+  scaled = 0.7252 m, gauze at rest 0.67996 m): success at 4.5 cm (was 2.5 cm);
+- **start**: the paper's random start over SurRoL's x range and the upper half of its z range (3.15
+  to 6.65 cm above the tray; SurRoL starts at its mid height).
+
+Before, the task had an RCM at (0, 3, 12) cm, x in [-5, 5] cm, z up to 6 cm, a start at z 2..5 cm
+and a 2.5 cm lift; SAC alone then reached a best success of 0.33 +- 0.13 (results/gauze-retrieve/full),
+where the paper's SAC stays at 0. results/gauze-retrieve-difficulty/ has the measurement on this task. No SurRoL code or asset is used: the PSM is built from primitives and the dVRK
 modified-DH table (`kinematics.psm_arm`).
 
 Units and frames
@@ -16,8 +32,8 @@ Units and frames
   Everything the env reports (observation, `info`) is in **real** units (cm or m, as stated).
 - **Task frame**: origin on the tray surface at the centre of the workspace, axes = world axes
   (x horizontal, y across, z up). The tool moves in the **x-z plane** (y = 0).
-- **PSM**: its remote centre of motion (RCM) is at (0, 3, 12) cm in the task frame, with the RCM frame
-  axes along the world axes, so the shaft comes in from above and slightly to the side (+y). The
+- **PSM**: its remote centre of motion (RCM) is at (-4.29, 7.36, 17.39) cm in the task frame (SurRoL's),
+  with the RCM frame axes along the world axes, so the shaft comes in from above and the side. The
   tool tip (end of the jaws, `PSM_YAW_TO_TIP` beyond the wrist-yaw frame) points straight down, the
   jaw axis along x, so the jaws open across y and close on the gauze's 2 mm side. Yaw, pitch and
   insertion come from the RCM geometry and roll, wrist pitch and wrist yaw keep that orientation,
@@ -34,7 +50,7 @@ Speed (`python -m common.envs.gauze_retrieve`, random actions, one core): about 
 resets about 0.25 ms.
 
 Action: Box(-1, 1, (3,)) float32 = (dx, dz, jaw). The tip target moves by 1 cm x (dx, dz) (real),
-then is clipped to the workspace x in [-5, 5] cm, z in [0.05, 6] cm above the tray. jaw < 0 closes the
+then is clipped to the workspace x in [-5.4, 5.4] cm, z in [0.05, 8.25] cm above the tray. jaw < 0 closes the
 jaw, jaw >= 0 opens it to 40°. Out-of-range values are clipped; NaN, inf or a wrong shape raise
 ValueError.
 
@@ -46,13 +62,13 @@ Observation: Box float32 (16,), positions in **cm** in the task frame, angles in
     [10:13] gauze Euler angles
     [13:16] gauze position - tool tip position
 
-Reward: 100 on the step at which the gauze centre is `LIFT_HEIGHT` (2.5 cm) above its resting height,
+Reward: 100 on the step at which the gauze centre is `LIFT_HEIGHT` (4.5 cm) above its resting height,
 and the episode terminates with `info["is_success"] = True`; else 0. Episodes are truncated after
 `episode_steps` (50, SurRoL's) steps; `reset(options={"episode_steps": n})` changes it for that
 episode only, as in ActiveTrack. `info`: `grasped` (the fixed constraint holds the gauze),
 `is_success`, `gauze_height` (gauze centre above its resting height, real metres).
 
-Initial state: tool tip at x ~ U(-5, 5) cm, z ~ U(2, 5) cm, jaw closed (SurRoL's); gauze at
+Initial state: tool tip at x ~ U(-5, 5) cm, z ~ U(3.15, 6.65) cm, jaw closed (SurRoL's); gauze at
 x ~ U(-1, 1) cm, y ~ U(-0.5, 0.5) mm, lying flat, long side along x. `reset(seed=s)` is reproducible.
 
 Grasp (SurRoL's psm_env): while the jaw closes, the grasp is "activated" once both jaw links touch
@@ -76,15 +92,29 @@ from common.envs.kinematics import PSM_YAW_TO_TIP, euler_xyz, psm_arm
 from common.envs.scene import quiet_stdout
 
 SCALING = 5.0
-#: RCM position in the task frame (real m); RCM frame axes = task axes.
-RCM_POSITION = (0.0, 0.03, 0.12)
-#: Tool tip workspace in the x-z plane (real m): x range and z (height above the tray) range.
-WORKSPACE_X = (-0.05, 0.05)
-WORKSPACE_Z = (0.0005, 0.06)
-#: Initial tool tip region (real m).
-INIT_X = WORKSPACE_X
-INIT_Z = (0.02, 0.05)
-#: Gauze collision box half extents (real m; SurRoL 4 x 2 x 3 mm) and its placement noise (x, y).
+#: SurRoL's GauzeRetrieve geometry (med-air/SurRoL a903fa6, surrol/tasks/psm_env.py and
+#: gauze_retrieve.py; real metres = SurRoL's numbers, scaled ones divided by SCALING). Task frame origin
+#: = the tray surface under SurRoL's workspace centre (0.55, 0, 0.67846): SurRoL's gauze rests with its
+#: centre at 0.67996 (measured, 3.3998 scaled) and is 3 mm high.
+SURROL_TRAY_Z = 0.67846
+SURROL_WS_CENTRE = (0.55, 0.0)
+#: SurRoL's RCM of PSM1 (measured, world (2.5353, 0.3682, 4.262) scaled) in the task frame:
+#: (-4.29, 7.36, 17.39) cm. RCM frame axes = task axes.
+RCM_POSITION = (0.5071 - SURROL_WS_CENTRE[0], 0.0736 - SURROL_WS_CENTRE[1], 0.8524 - SURROL_TRAY_Z)
+#: Tool tip workspace in the x-z plane (real m), SurRoL's commanded-position clip: WORKSPACE_LIMITS1
+#: x (0.50, 0.60) minus/plus its 0.02-scaled (4 mm real) margin, so x in [-5.4, 5.4] cm; tip z up to
+#: 0.745 + 0.08 scaled (1.6 cm real) = 0.761, 8.25 cm above the tray. SurRoL's lower z (0.675) is below
+#: the tray surface; here the tray is the floor (0.5 mm above it).
+WORKSPACE_X = (0.50 - 0.004 - SURROL_WS_CENTRE[0], 0.60 + 0.004 - SURROL_WS_CENTRE[0])
+WORKSPACE_Z = (0.0005, 0.745 + 0.016 - SURROL_TRAY_Z)
+#: Initial tool tip region (real m): the paper's random start over SurRoL's workspace x range
+#: (0.50, 0.60) and the upper half of its z range, from SurRoL's start height (mid z, tip 0.710,
+#: 3.15 cm above the tray) to its top (tip 0.745, 6.65 cm). SurRoL itself starts at (x min, y max, mid z).
+INIT_X = (0.50 - SURROL_WS_CENTRE[0], 0.60 - SURROL_WS_CENTRE[0])
+INIT_Z = (0.710 - SURROL_TRAY_Z, 0.745 - SURROL_TRAY_Z)
+#: Gauze collision box half extents (real m; SurRoL 4 x 2 x 3 mm) and its placement noise (x, y):
+#: SurRoL's (rand - 0.5) * 0.1 scaled = U(-1, 1) cm along x; its equal y noise is out of the tool's
+#: plane (the jaws reach only +-2.5 mm across it), so y keeps a 0.5 mm jitter.
 GAUZE_HALF_EXTENTS = (0.002, 0.001, 0.0015)
 GAUZE_NOISE = (0.01, 0.0005)
 GAUZE_MASS = 0.05
@@ -109,9 +139,11 @@ JAW_MAX_VELOCITY = 2.0
 JAW_OPEN = math.radians(40.0)
 #: Tool motion per step at |a| = 1 (real m).
 STEP_LENGTH = 0.01
-#: Lift (real m) at which the grasp constraint attaches (SurRoL 0.0025 x SCALING scene) and success.
+#: Lift (real m) at which the grasp constraint attaches (SurRoL 0.0025 x SCALING scene) and success:
+#: SurRoL's goal height, ws z max - 0.03 x SCALING = (0.745 + 0.0102) - 0.03 = 0.7252 real, is
+#: 4.52 cm above the resting gauze (0.67996).
 ATTACH_LIFT = 0.0025
-LIFT_HEIGHT = 0.025
+LIFT_HEIGHT = 0.045
 CONSTRAINT_FORCE = 20.0
 SUCCESS_REWARD = 100.0
 EPISODE_STEPS = 50
