@@ -78,8 +78,10 @@ class LearnerServiceConfig:
     weights_every: int = 1
     """broadcast weights every this many updates (and once when training starts); 1: actors always
     act with the newest network, as in Algorithm 1 of the paper and in `proctor train`"""
-    checkpoint_every: float = 60.0
-    """seconds between checkpoints (one is also written at exit)"""
+    checkpoint_every: float = 15.0
+    """seconds between checkpoints (one is also written at exit); the journal covers what came since,
+    but a restarted learner redoes the updates owed since the checkpoint, so a short interval keeps
+    a restart quick (a checkpoint of a 10,000-step run is a few MB)"""
     learning_starts: int | None = None
     """no updates (and no weights) before the replay holds this many transitions; default the task's"""
     flow_slack: int = 256
