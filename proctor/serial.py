@@ -50,6 +50,9 @@ class SerialConfig:
     run_dir: str
     period: float = 0.05
     """the logical clock's step (the task's control period), seconds"""
+    tensorboard_every: int = 100
+    """env steps between the learner's stats in the run directory's TensorBoard event files
+    (common/tblog.py; evaluations and interventions are written as they happen); 0: no event files"""
     learner: dict = field(default_factory=dict)
 
 
@@ -94,6 +97,11 @@ class SerialRun:
         self.rows: list[dict] = []
         self.events: list[dict] = []
         self.train_episodes = self.train_camera_losses = self.train_successes = 0
+        self.tb = None
+        if cfg.tensorboard_every > 0:
+            from common.tblog import open_log
+
+            self.tb = open_log(self.dir)
 
         a = ACTOR_ID
         bus.subscribe(K.control(a), "control", lambda key, m: self.actor.on_control(m, self.now))
@@ -103,7 +111,7 @@ class SerialRun:
         bus.subscribe(K.state("*"), "state", self._supervise)
         bus.subscribe(K.transitions("*"), "transitions", self._learn)
         bus.subscribe(K.leases, "leases", lambda key, m: self.evaluator.on_leases(m))
-        bus.subscribe(K.interventions, "intervention", lambda key, m: self.events.append(m))
+        bus.subscribe(K.interventions, "intervention", lambda key, m: self._log_event(m))
 
     # ------------------------------------------------------------------ the roles' handlers
 
@@ -118,6 +126,11 @@ class SerialRun:
         for ev in answer.events:
             self.bus.publish(self.keys.interventions, "intervention", ev)
         self.bus.publish(self.keys.leases, "leases", self.supervisor.leases_message(self.now))
+
+    def _log_event(self, event: dict) -> None:
+        self.events.append(event)
+        if self.tb is not None:
+            self.tb.interventions([event], self.supervisor.budget())
 
     def _learn(self, key: str, batch: dict) -> None:
         for weights in self.learner.learn(batch, self.now):
@@ -155,7 +168,17 @@ class SerialRun:
         if row is not None:
             row.update(self._row_extras())
             self.rows.append(row)
+        self._log_tensorboard(row)
         return row
+
+    def _log_tensorboard(self, row: dict | None) -> None:
+        """The learner's stats every `tensorboard_every` env steps, and the evaluation row if any."""
+        if self.tb is None:
+            return
+        if self.actor.env_steps % self.cfg.tensorboard_every == 0:
+            self.tb.learner_stats(self.learner.stats())
+        if row is not None:
+            self.tb.evaluation(row)
 
     def can_checkpoint(self) -> bool:
         """Between `observe` and `act` at an episode start with no lease held: the state there is
@@ -171,7 +194,7 @@ class SerialRun:
         self.now = self.actor.env_steps * self.cfg.period
         self.supervisor.on_state(self.actor.state_message(self.now), self.now)
         for ev in self.supervisor.pop_events():
-            self.events.append(ev)
+            self._log_event(ev)
 
         with (self.dir / "interventions.jsonl").open("w") as f:
             f.writelines(json.dumps(ev) + "\n" for ev in self.events)
@@ -221,7 +244,13 @@ class SerialRun:
         for name, value in state["counters"].items():
             setattr(self, name, value)
         self.now = self.actor.env_steps * self.cfg.period
+        if self.tb is not None:
+            from common.tblog import LEASE_START
+
+            self.tb.leases = sum(1 for ev in self.events if ev.get("event") == LEASE_START)
 
     def close(self) -> None:
         self.actor.close()
         self.supervisor.close()
+        if self.tb is not None:
+            self.tb.close()
