@@ -78,3 +78,15 @@ services:
     restart: "no"
     command: ["proctor", "attach", "--actor", "actor-0", "--device", "scripted", "--station-id", "scripted-station",
               "--steps", "100", "--start-delay", "5"]
+
+  # the web dashboard (`proctor dashboard`; `proctor up --dashboard HOST:PORT` runs it): log in as
+  # researcher with deploy/secrets/dashboard-web.password
+  dashboard:
+    <<: *proctor-service
+    environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: dashboard, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password,
+                  PROCTOR_DASHBOARD: "${PROCTOR_DASHBOARD:-0.0.0.0:8080}",
+                  PROCTOR_DASHBOARD_PASSWORD_FILE: /run/secrets/dashboard_web_password}
+    volumes: ["./deploy/secrets/dashboard.password:/run/secrets/zenoh_password:ro",
+              "./deploy/secrets/dashboard-web.password:/run/secrets/dashboard_web_password:ro"]
+    ports: ["8080:8080/tcp"]
+    command: ["proctor", "dashboard"]

@@ -21,6 +21,7 @@ SERVICE_COMMANDS = {
     "evaluator": ("services.evaluator.main", "the evaluator: evaluates new policies, publishes metrics"),
     "attach": ("services.teleop.main", "attach a teleop station (device) to an actor"),
     "watch": ("services.evaluator.watch", "live view of the evaluator's metrics and the leases"),
+    "dashboard": ("services.dashboard.main", "the live web dashboard with a browser teleop station"),
 }
 
 

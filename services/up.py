@@ -3,8 +3,9 @@
 The same file drives `docker compose up`. Here every service except the Zenoh router image runs as
 a child process (`python -m services.run …`), with the ${PROCTOR_*} variables of compose.yaml set
 from our flags, PROCTOR_ROUTER pointing at the embedded router, and the `actor-*` services replaced
-by `--actors N` copies of the first. Logs stream to stdout with a `[service]` prefix and to
-`<run-dir>/logs/<service>.log`. The run ends when the learner exits (its --steps are done): the
+by `--actors N` copies of the first. Each service's output goes to `<run-dir>/logs/<service>.log`;
+stdout shows up's own lines, one line per evaluation and errors (`console_line`), or with
+`--verbose` every service's output with a `[service]` prefix. The run ends when the learner exits (its --steps are done): the
 evaluator is given time for its last evaluation, then every other process is stopped
 (SIGTERM, then SIGKILL after a grace period). Ctrl-C stops everything the same way.
 
@@ -91,6 +92,11 @@ class UpConfig:
     """more restarts of one service than this within --restart-window stop the run (exit 1)"""
     restart_window_s: float = 60.0
     """seconds over which --max-restarts counts a service's restarts"""
+    verbose: bool = False
+    """stream every service's output on stdout (default: up's own lines, one line per evaluation and
+    errors; every service's full log is in <run-dir>/logs/ either way)"""
+    dashboard: str | None = None
+    """HOST:PORT: also run the compose file's dashboard service there (the web page; none: no dashboard)"""
 
 
 def interpolate(value: str, env: dict) -> str:
@@ -108,6 +114,8 @@ def load_services(cfg: UpConfig, env: dict) -> dict[str, dict]:
         command = [interpolate(str(c), env) for c in svc.get("command", [])]
         environment = {k: interpolate(str(v), env) for k, v in (svc.get("environment") or {}).items()}
         restart = restart_policy(svc)
+        if name == "dashboard" and not cfg.dashboard:
+            continue  # only with --dashboard HOST:PORT
         if name.startswith("actor-"):
             actor_template = actor_template or (command, environment, restart)
             continue
@@ -154,7 +162,7 @@ def service_user(name: str) -> str:
     """The Zenoh user a service of compose.yaml connects as (common/security.py roles)."""
     if name.startswith("actor-"):
         return "actor"
-    if name in ("learner", "supervisor", "evaluator", "station"):
+    if name in ("learner", "supervisor", "evaluator", "station", "dashboard"):
         return name
     return "watcher"
 
@@ -249,11 +257,32 @@ def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
         "PROCTOR_SEED": str(cfg.seed), "PROCTOR_RUN_DIR": str(run_dir), "PROCTOR_PREFIX": cfg.prefix,
         "PROCTOR_CONTROL_PERIOD": str(cfg.control_period), "PROCTOR_FRAMES": "on" if cfg.frames else "off",
     }
+    if cfg.dashboard:
+        variables["PROCTOR_DASHBOARD"] = cfg.dashboard
     return variables
+
+
+def dashboard_environment(cfg: UpConfig, run_dir: Path, credentials: dict, echo) -> dict[str, str]:
+    """The dashboard's login (or --insecure) and HTTPS (with --tls: a certificate from the run's CA);
+    prints the page's address."""
+    from services.dashboard.certs import write_dashboard_certificate
+
+    env = {"PROCTOR_DASHBOARD": cfg.dashboard, "PROCTOR_DASHBOARD_INSECURE": "1" if cfg.insecure else ""}
+    scheme = "http"
+    env["PROCTOR_DASHBOARD_PASSWORD_FILE"] = "" if cfg.insecure else credentials["dashboard-web"]
+    if "tls_ca" in credentials:
+        env.update(write_dashboard_certificate(run_dir / "secrets", cfg.dashboard.rsplit(":", 1)[0]))
+        scheme = "https"
+    login = ("no login (--insecure)" if cfg.insecure else
+             f"login researcher, password in {credentials['dashboard-web']}")
+    echo(f"[up] dashboard {scheme}://{cfg.dashboard}/ ({login})")
+    return env
 
 
 def run_up(cfg: UpConfig, echo=print) -> int:
     from common.transport import free_tcp_endpoint
+
+    echo = echo if cfg.verbose else summary_echo(echo)  # the services' full output stays in logs/
 
     if cfg.tls and cfg.insecure:
         raise SystemExit("--tls needs authentication; drop --insecure")
@@ -306,6 +335,8 @@ def run_up(cfg: UpConfig, echo=print) -> int:
                 env.pop("PROCTOR_ZENOH_USER", None)
                 env.pop("PROCTOR_ZENOH_PASSWORD_FILE", None)
                 env.pop("PROCTOR_ZENOH_TLS_CA", None)
+            if name == "dashboard":
+                env.update(dashboard_environment(cfg, run_dir, credentials, echo))
             procs[name] = Service(name, _python_command(svc["command"]), env, run_dir / "logs", echo,
                                   restart=svc["restart"])
         restarter = Restarter(cfg, run_dir, procs, echo)
@@ -322,6 +353,30 @@ def run_up(cfg: UpConfig, echo=print) -> int:
     if run_summary:
         echo("[up] summary " + json.dumps(run_summary))
     return code
+
+
+#: what `proctor up` shows on stdout without --verbose: its own lines, the evaluator's one line per
+#: evaluation, the learner's last line, errors (logging's ERROR/CRITICAL, tracebacks) and addresses
+CONSOLE_LINE = re.compile(r"^\[up\] |^\[evaluator\] (\[evaluator\] )?v\d+ env_steps |^\[learner\] (\[learner\] )?done: "
+                          r"| (ERROR|CRITICAL) |Traceback \(most recent call last\)|https?://")
+_DOUBLED_PREFIX = re.compile(r"^(\[[\w.-]+\]) \1 ")
+
+
+def console_line(line: str) -> str | None:
+    """The line to show on stdout for a line of up's output (a service's line comes as `[name] ...`),
+    or None to leave it to the logs; a service's own `[name]` prefix is not shown twice."""
+    if not CONSOLE_LINE.search(line):
+        return None
+    return _DOUBLED_PREFIX.sub(r"\1 ", line)
+
+
+def summary_echo(echo):
+    """`echo` showing only the console lines (see console_line)."""
+    def show(line: str) -> None:
+        shown = console_line(line)
+        if shown is not None:
+            echo(shown)
+    return show
 
 
 def write_run_summary(run_dir: Path, complete: bool) -> dict | None:
@@ -472,6 +527,8 @@ UP_OPTIONS = (
     Option("steps"), Option("seed"), Option("budget"), Option("sync"), Option("router"), Option("prefix"),
     Option("run_dir"), Option("tls"), Option("insecure"), Option("control_period", env="PROCTOR_CONTROL_PERIOD"),
     Option("frames", env="PROCTOR_FRAMES"), Option("max_restarts"), Option("restart_window_s", flag="--restart-window"),
+    Option("verbose"),
+    Option("dashboard"),
 )
 
 
