@@ -223,7 +223,10 @@ function onTeleop(t) {
 
 function send(msg) { if (P.ws && P.ws.readyState === 1) P.ws.send(JSON.stringify(msg)); }
 function sendFrames() { send({type: "frames", actors: document.visibilityState === "visible" ? [...P.cameras] : []}); }
-function setDrive(actor) { P.drive = actor; P.keys.clear(); send({type: "drive", actor: actor}); sendInput(); }
+function setDrive(actor) {
+  P.drive = actor; P.keys.clear(); send({type: "drive", actor: actor}); sendInput();
+  if (document.activeElement) document.activeElement.blur();  // space must not click the button again
+}
 
 function gamepad() {
   const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
