@@ -98,6 +98,31 @@ class LearnerConfig:
     """R_E size from which D is trained; None means batch_size"""
     disc_lr: float | None = None
     """discriminator learning rate; None means lr"""
+    disc_every_env_steps: int | None = None
+    """train D (`disc_steps` steps) at the first update after each this many env steps (ingested
+    transitions), Algorithm 1's "if train discriminator now"; None: every `disc_every` updates"""
+    disc_action_clip: float = 0.0
+    """ε: every action D sees (R_E, R_A and the policy's ã) is clipped to ±(1 − ε), so D cannot tell
+    human from agent by saturation at ±1 alone; 0: as they are"""
+    human_action_clip: float = 0.0
+    """ε: human actions are clipped to ±(1 − ε) as they are stored in R_E, inside the open interval a
+    tanh-squashed policy can reach (changes what the critic, BC and D see); 0: as sent"""
+    disc_input_noise: float = 0.0
+    """std of Gaussian noise added to D's inputs (obs and action) in its training steps; 0: none"""
+    disc_grad_penalty: float = 0.0
+    """λ of the gradient penalty λ·mean (||∇_x logit D(x̂)|| − 1)² on random interpolates x̂ of the
+    R_E and R_A inputs (WGAN-GP, as DAC uses it for off-policy GAIL); > 0 runs D's step by autograd"""
+    disc_label_smoothing: float = 0.0
+    """s: D's BCE targets are 1 − s for R_E and s for R_A; 0: Eq. 10 as written"""
+    fixed_alpha: float | None = None
+    """hold α at this value (no temperature loss); None: α is auto-tuned from init_alpha"""
+    log_alpha_min: float | None = None
+    """lower bound of log α after each temperature step; None: unbounded"""
+    log_alpha_max: float | None = None
+    """upper bound of log α after each temperature step (bounds α's run-away); None: unbounded"""
+    human_share: float | None = None
+    """share of R_E transitions in each SAC batch (critic and actor), the rest from R_A (RLPD's
+    symmetric sampling is 0.5); taken only while both hold data; None: uniform over R = R_A ∪ R_E"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1
@@ -124,10 +149,34 @@ class LearnerConfig:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.omega < 0:
             problems.append(f"omega must be >= 0, got {self.omega}")
+        problems += self._variant_problems()
         if not self.hidden or min(self.hidden) < 1:
             problems.append(f"hidden must be non-empty positive widths, got {self.hidden}")
         if problems:
             raise ValueError("invalid LearnerConfig: " + "; ".join(problems))
+
+    def _variant_problems(self) -> list[str]:
+        """Range checks of the ablation knobs (discriminator, temperature, batch composition)."""
+        problems = []
+        if self.disc_every_env_steps is not None:
+            if self.disc_every_env_steps < 1:
+                problems.append(f"disc_every_env_steps must be >= 1, got {self.disc_every_env_steps}")
+            if self.disc_every != 1:
+                problems.append("disc_every and disc_every_env_steps are two schedules; set only one")
+        for name in ("disc_action_clip", "human_action_clip", "disc_label_smoothing"):
+            if not 0.0 <= getattr(self, name) < 0.5:
+                problems.append(f"{name} must be in [0, 0.5), got {getattr(self, name)}")
+        for name in ("disc_input_noise", "disc_grad_penalty"):
+            if not getattr(self, name) >= 0.0:
+                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.fixed_alpha is not None and not self.fixed_alpha > 0:
+            problems.append(f"fixed_alpha must be > 0, got {self.fixed_alpha}")
+        lo, hi = self.log_alpha_min, self.log_alpha_max
+        if lo is not None and hi is not None and not lo <= hi:
+            problems.append(f"log_alpha_min {lo} must be <= log_alpha_max {hi}")
+        if self.human_share is not None and not 0.0 < self.human_share < 1.0:
+            problems.append(f"human_share must be in (0, 1), got {self.human_share}")
+        return problems
 
 
 # --- Loss terms (pure functions, unit-tested against hand computations) ---
@@ -164,9 +213,22 @@ def gail_imitation_loss(logit_pi: torch.Tensor, omega: float) -> torch.Tensor:
     return -omega * F.logsigmoid(logit_pi).mean()
 
 
-def discriminator_loss(logit_human: torch.Tensor, logit_agent: torch.Tensor) -> torch.Tensor:
-    """BCE = −[mean log D(R_E) + mean log(1 − D(R_A))], i.e. Eq. 10 negated (to minimise)."""
-    return F.softplus(-logit_human).mean() + F.softplus(logit_agent).mean()
+def discriminator_loss(logit_human: torch.Tensor, logit_agent: torch.Tensor, smoothing: float = 0.0) -> torch.Tensor:
+    """BCE = −[mean log D(R_E) + mean log(1 − D(R_A))], i.e. Eq. 10 negated (to minimise).
+
+    With label smoothing s the targets are 1 − s (human) and s (agent):
+    mean[(1−s)·softplus(−l_E) + s·softplus(l_E)] + mean[s·softplus(−l_A) + (1−s)·softplus(l_A)].
+    """
+    if smoothing == 0.0:
+        return F.softplus(-logit_human).mean() + F.softplus(logit_agent).mean()
+    s = smoothing
+    return (((1 - s) * F.softplus(-logit_human) + s * F.softplus(logit_human)).mean()
+            + (s * F.softplus(-logit_agent) + (1 - s) * F.softplus(logit_agent)).mean())
+
+
+def gradient_penalty(input_grad: torch.Tensor) -> torch.Tensor:
+    """mean_b (||∇_x logit D(x̂_b)||₂ − 1)² from the input gradients [B, in] at the interpolates."""
+    return (input_grad.norm(dim=-1) - 1.0).square().mean()
 
 
 # --- Batch validation ---
@@ -363,7 +425,8 @@ class Learner:
             self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
             self.disc = Discriminator(obs_dim, act_dim, cfg.hidden)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = torch.tensor(float(np.log(cfg.init_alpha)), requires_grad=True)
+        alpha0 = cfg.init_alpha if cfg.fixed_alpha is None else cfg.fixed_alpha
+        self.log_alpha = torch.tensor(float(np.log(alpha0)), requires_grad=True)
 
         adam = dict(lr=cfg.lr, fused=True)
         self._pi_params = [*self.actor.parameters(), self.log_alpha]  # actor + temperature
@@ -383,6 +446,7 @@ class Learner:
 
         self.updates = 0  # gradient steps done; also the policy version
         self.disc_updates = 0
+        self.disc_due = 0  # `ingested` count from which D is next trained (disc_every_env_steps)
         self.ingested = 0
         self._last: dict[str, float] = {}
 
@@ -430,6 +494,9 @@ class Learner:
         if self.method == "sac" and n_human:
             raise ValueError(f"method 'sac' trains without human intervention but the batch has {n_human} "
                              "human-flagged transition(s); use method 'hi_sac' to train on them")
+        if self.config.human_action_clip > 0 and n_human:
+            bound = 1.0 - self.config.human_action_clip
+            clean["action"][clean["human"]] = np.clip(clean["action"][clean["human"]], -bound, bound)
         self.replay.add(clean)
         self.ingested += len(clean["reward"])
         return len(clean["reward"])
@@ -446,8 +513,21 @@ class Learner:
         return len(self.replay) >= max(1, self.config.learning_starts)
 
     def _disc_scheduled(self) -> bool:
-        return (self.method == "gail_sac" and self.updates % self.config.disc_every == 0
-                and len(self.replay.human) >= max(1, self.disc_min_human) and len(self.replay.agent) > 0)
+        """Algorithm 1's "train discriminator now": every `disc_every` updates, or at the first update
+        after every `disc_every_env_steps` ingested transitions; never before R_E and R_A hold data."""
+        if self.method != "gail_sac":
+            return False
+        every_n = self.config.disc_every_env_steps
+        due = self.ingested >= self.disc_due if every_n else self.updates % self.config.disc_every == 0
+        return due and len(self.replay.human) >= max(1, self.disc_min_human) and len(self.replay.agent) > 0
+
+    def _train_discriminator(self, logs) -> None:
+        """`disc_steps` discriminator steps; with the env-step schedule, when D is next due."""
+        for _ in range(self.config.disc_steps):
+            self._discriminator_step(logs)
+        every_n = self.config.disc_every_env_steps
+        if every_n:
+            self.disc_due = (self.ingested // every_n + 1) * every_n
 
     def update(self, n: int = 1) -> dict[str, float]:
         """Take `n` gradient steps (none before `ready`); returns `metrics()` averaged over them."""
@@ -458,8 +538,7 @@ class Learner:
         logs: dict[str, list[torch.Tensor]] = {}
         for _ in range(n):
             if self._disc_scheduled():
-                for _ in range(self.config.disc_steps):
-                    self._discriminator_step(logs)
+                self._train_discriminator(logs)
             self._gradient_step(logs)
         # One conversion per call rather than an .item() per loss per step.
         names = list(logs)
@@ -472,19 +551,44 @@ class Learner:
     # against autograd on the nn.Module definitions.
 
     @torch.no_grad()
-    def _discriminator_step(self, logs) -> None:
-        B, O = self.config.batch_size, self.obs_dim
+    def _discriminator_input(self) -> torch.Tensor:
+        """[R_E batch; R_A batch] of [obs | action] rows for D, clipped and noised as configured."""
+        cfg, B, O = self.config, self.config.batch_size, self.obs_dim
         human, agent = self._sample("human"), self._sample("agent")
         x = self._xd
         x[:B, :O], x[:B, O:], x[B:, :O], x[B:, O:] = human["obs"], human["action"], agent["obs"], agent["action"]
-        logits = self._run_d.forward(x)[0, :, 0]
+        if cfg.disc_action_clip > 0:
+            bound = 1.0 - cfg.disc_action_clip
+            x[:, O:].clamp_(-bound, bound)
+        if cfg.disc_input_noise > 0:
+            x.add_(torch.randn(x.shape, generator=self._gen).mul_(cfg.disc_input_noise))
+        return x
+
+    @torch.no_grad()
+    def _discriminator_step(self, logs) -> None:
+        B = self.config.batch_size
+        x = self._discriminator_input()
+        if self.config.disc_grad_penalty > 0:
+            logits, penalty = self._discriminator_grads_autograd(x)
+            logs.setdefault("disc/grad_penalty", []).append(penalty)
+        else:
+            logits = self._run_d.forward(x)[0, :, 0]
         logit_h, logit_a = logits[:B], logits[B:]
-        loss = discriminator_loss(logit_h, logit_a)
-        # d/dl softplus(-l) = -sigmoid(-l);  d/dl softplus(l) = sigmoid(l)
-        g = self._gd[0, :, 0]
-        torch.sigmoid(-logit_h, out=g[:B]).mul_(-1.0 / B)
-        torch.sigmoid(logit_a, out=g[B:]).mul_(1.0 / B)
-        self._run_d.backward(self._gd)
+        s = self.config.disc_label_smoothing
+        loss = discriminator_loss(logit_h, logit_a, s)
+        if self.config.disc_grad_penalty == 0:  # (with the penalty, autograd filled .grad above)
+            g = self._gd[0, :, 0]
+            if s == 0.0:
+                # d/dl softplus(-l) = -sigmoid(-l);  d/dl softplus(l) = sigmoid(l)
+                torch.sigmoid(-logit_h, out=g[:B]).mul_(-1.0 / B)
+                torch.sigmoid(logit_a, out=g[B:]).mul_(1.0 / B)
+            else:
+                # d/dl BCE(l, t) = sigmoid(l) − t, with t = 1 − s (human) and s (agent)
+                torch.sigmoid(logits, out=g)
+                g[:B].sub_(1.0 - s)
+                g[B:].sub_(s)
+                g.mul_(1.0 / B)
+            self._run_d.backward(self._gd)
         self._steppers["disc_opt"].step()
         self.disc_updates += 1
         logs.setdefault("loss/discriminator", []).append(loss)
@@ -492,6 +596,39 @@ class Learner:
         logs.setdefault("disc/d_agent", []).append(torch.sigmoid(logit_a).mean())
         acc = ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5
         logs.setdefault("disc/accuracy", []).append(acc)
+
+    def _discriminator_grads_autograd(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """BCE (label-smoothed as configured) + λ·gradient penalty on interpolates, by autograd.
+
+        Writes the gradient into D's persistent .grad buffers; returns (logits [2B], penalty).
+        """
+        cfg, B = self.config, self.config.batch_size
+        params = list(self.disc.parameters())
+        x = x.detach().clone()
+        mix = torch.rand(B, 1, generator=self._gen)
+        with torch.enable_grad():
+            logits = self.disc.net(x)[0, :, 0]
+            x_hat = (mix * x[:B] + (1.0 - mix) * x[B:]).requires_grad_(True)
+            (g_x,) = torch.autograd.grad(self.disc.net(x_hat).sum(), x_hat, create_graph=True)
+            penalty = gradient_penalty(g_x)
+            loss = discriminator_loss(logits[:B], logits[B:], cfg.disc_label_smoothing) + cfg.disc_grad_penalty * penalty
+            grads = torch.autograd.grad(loss, params)
+        for p, g in zip(params, grads):
+            p.grad.copy_(g)
+        return logits.detach(), penalty.detach()
+
+    def _sac_batch(self) -> dict[str, torch.Tensor]:
+        """The critic/actor batch: uniform over R, or `human_share` of it from R_E (rows first)."""
+        share = self.config.human_share
+        if share is None or len(self.replay.human) == 0 or len(self.replay.agent) == 0:
+            return self._sample("all")
+        B = self.config.batch_size
+        k = min(B, max(1, round(share * B)))
+        rows, views = self._batches["all"]
+        self.replay.sample_packed(k, self._np_rng, "human", rows[:k])
+        if k < B:
+            self.replay.sample_packed(B - k, self._np_rng, "agent", rows[k:])
+        return views
 
     def _policy_forward(self, runner: StackRunner, obs: torch.Tensor, eps: torch.Tensor):
         """Squashed-Gaussian sample from the actor runner; returns (a, logp, std, raw log-std)."""
@@ -507,7 +644,7 @@ class Learner:
     def _gradient_step(self, logs) -> None:
         cfg = self.config
         B, O, A = cfg.batch_size, self.obs_dim, self.act_dim
-        b = self._sample("all")
+        b = self._sac_batch()
         obs, action, reward, next_obs, terminated = (b[k] for k in _TRAIN_KEYS)
         eps = self._eps.normal_(generator=self._gen)
         alpha = self.log_alpha.exp()
@@ -540,11 +677,18 @@ class Learner:
         # dL/dQ_min = −1/B, routed to whichever twin is the minimum.
         g_a = self._run_q.input_grad_routed(which, -1.0 / B)[:, O:]
         if self.method == "gail_sac" and self.disc_updates > 0:
-            logit_pi = self._run_d_pi.forward(x)[0, :, 0]
+            xd, inside = x, None
+            if cfg.disc_action_clip > 0:  # D sees ã clipped too; no gradient where the clip binds
+                bound = 1.0 - cfg.disc_action_clip
+                xd = x.clone()
+                xd[:, O:].clamp_(-bound, bound)
+                inside = (a_pi.abs() <= bound).to(a_pi.dtype)
+            logit_pi = self._run_d_pi.forward(xd)[0, :, 0]
             loss_im = gail_imitation_loss(logit_pi, cfg.omega)
             # d/dl [−ω/B · log sigmoid(l)] = −ω/B · sigmoid(−l)
             g_l = torch.sigmoid(-logit_pi).mul_(-cfg.omega / B).view(1, B, 1)
-            g_a += self._run_d_pi.backward(g_l, weight_grads=False, input_grad=True)[:, O:]
+            g_d = self._run_d_pi.backward(g_l, weight_grads=False, input_grad=True)[:, O:]
+            g_a += g_d if inside is None else g_d * inside
             logs.setdefault("loss/imitation", []).append(loss_im)
             logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi).mean())
         # Through a = tanh(u), u = mean + σε, with dlogπ/du = 2a, dlogπ/dlogσ = −1 (direct):
@@ -564,8 +708,13 @@ class Learner:
             logs.setdefault("loss/bc", []).append(loss_bc)
         mean_logp = logp_pi.mean()
         loss_alpha = -(self.log_alpha * (mean_logp + self.target_entropy))
-        torch.neg(mean_logp + self.target_entropy, out=self.log_alpha.grad)
+        if cfg.fixed_alpha is None:
+            torch.neg(mean_logp + self.target_entropy, out=self.log_alpha.grad)
+        else:  # zero gradient from the first step: Adam leaves log α where it is
+            self.log_alpha.grad.zero_()
         self._steppers["actor_opt"].step()
+        if cfg.log_alpha_min is not None or cfg.log_alpha_max is not None:
+            self.log_alpha.clamp_(cfg.log_alpha_min, cfg.log_alpha_max)
 
         polyak_update(self._target_params, self._critic_params, cfg.tau)
         self.updates += 1
@@ -627,7 +776,8 @@ class Learner:
             "np_rng": self._np_rng.bit_generator.state,
             "torch_gen": self._gen.get_state(),
             "act_gen": self._act_gen.get_state(),
-            "counters": {"updates": self.updates, "disc_updates": self.disc_updates, "ingested": self.ingested},
+            "counters": {"updates": self.updates, "disc_updates": self.disc_updates, "ingested": self.ingested,
+                         "disc_due": self.disc_due},
             "last_metrics": dict(self._last),
         }
 
@@ -661,6 +811,7 @@ class Learner:
         self._act_gen.set_state(state["act_gen"])
         c = state["counters"]
         self.updates, self.disc_updates, self.ingested = int(c["updates"]), int(c["disc_updates"]), int(c["ingested"])
+        self.disc_due = int(c.get("disc_due", 0))  # checkpoints from before the env-step schedule: 0
         self._last = dict(state.get("last_metrics", {}))
 
     @classmethod

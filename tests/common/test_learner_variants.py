@@ -1,0 +1,301 @@
+"""Learner ablation knobs (issue 11): each changes what it should, and the defaults change nothing.
+
+Real torch, small nets, the real update path. The digests below were computed with the code of
+commit 27d2e88 (before any knob existed) by `digest()` on the same data: the default config's
+update must stay bit-identical to it (Eq. 10-12 with ω = 4 for gail_sac).
+"""
+import hashlib
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from common.learner import Learner, LearnerConfig, discriminator_loss, gradient_penalty
+from common.nets import Discriminator
+from tests.common.test_learner import ACT, OBS, SMALL, transitions
+
+BEFORE_KNOBS = {  # sha256 of every network, target critic and log α after 40 updates (commit 27d2e88)
+    "sac": "106dea94c87d5c3c073b78a072e389161d0c30d9ef9fc16c0def3b4d38eace81",
+    "hi_sac": "22671cb48365e0213e06fe87ea62e6d19dc19d55fe57f6f469fdc5b1a38ba7ef",
+    "ia_sac": "87d899954e0aea982e3322fdb5ba70377b6e50ccfc0e16aa07b3e3897ad83d23",
+    "gail_sac": "1ba4ad669b47a55cb90d8648cfddcb1c066ee449a957d3d03219c29b76aa5054",
+}
+
+
+def digest(learner: Learner) -> str:
+    h = hashlib.sha256()
+    for name in ("actor", "critic", "critic_target", "disc"):
+        for k, v in sorted(getattr(learner, name).state_dict().items()):
+            h.update(f"{name}.{k}".encode())
+            h.update(v.detach().numpy().astype("<f4").tobytes())
+    h.update(learner.log_alpha.detach().numpy().astype("<f4").tobytes())
+    return h.hexdigest()
+
+
+def trained(method: str, **knobs) -> Learner:
+    learner = Learner(OBS, ACT, LearnerConfig(method=method, **SMALL, **knobs))
+    learner.ingest(transitions(300, human_fraction=0.0 if method == "sac" else 0.3, seed=1))
+    learner.update(40)
+    return learner
+
+
+@pytest.mark.parametrize("method", sorted(BEFORE_KNOBS))
+def test_default_update_is_bit_identical_to_before_the_knobs(method):
+    assert digest(trained(method)) == BEFORE_KNOBS[method]
+
+
+def test_each_knob_changes_gail_sac():
+    """Every knob set away from its default changes the weights (none is silently ignored)."""
+    knobs = [dict(disc_every_env_steps=50), dict(disc_action_clip=0.05), dict(human_action_clip=0.05),
+             dict(disc_input_noise=0.1), dict(disc_grad_penalty=1.0), dict(disc_label_smoothing=0.1),
+             dict(fixed_alpha=0.2), dict(log_alpha_max=-0.01), dict(human_share=0.5)]
+    for k in knobs:
+        assert digest(trained("gail_sac", **k)) != BEFORE_KNOBS["gail_sac"], k
+
+
+def saturated_human(n: int, seed: int = 0) -> dict:
+    """n transitions, half human with actions at exactly ±1 (like the scripted operator's)."""
+    b = transitions(n, human_fraction=0.5, seed=seed)
+    b["action"][b["human"]] = np.sign(b["action"][b["human"]])
+    return b
+
+
+def round_trip(state: dict) -> dict:
+    """The checkpoint through bytes, as a resume reads it (no tensor shared with the live learner)."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    return torch.load(buf)
+
+
+# --- discriminator schedule ---
+
+
+def test_env_step_schedule_trains_d_only_when_due():
+    cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1}, disc_every_env_steps=50, disc_steps=3)
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(120, 0.3, seed=1))
+    learner.update(4)
+    assert learner.disc_updates == 3 and learner.disc_due == 150  # once, at the first update
+    learner.ingest(transitions(29, 0.3, seed=2))  # 149 ingested: not due yet
+    learner.update(5)
+    assert learner.disc_updates == 3
+    learner.ingest(transitions(1, 0.3, seed=3))  # 150: due
+    learner.update(2)
+    assert learner.disc_updates == 6 and learner.disc_due == 200
+    assert learner.updates == 11
+
+
+def test_update_schedule_every_k():
+    cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1}, disc_every=4, disc_steps=2)
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(100, 0.3, seed=1))
+    learner.update(9)  # updates 0, 4, 8
+    assert learner.disc_updates == 6
+
+
+def test_env_step_schedule_survives_a_checkpoint():
+    cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1}, disc_every_env_steps=40)
+    a = Learner(OBS, ACT, cfg)
+    a.ingest(transitions(100, 0.3, seed=1))
+    a.update(3)
+    b = Learner.from_state_dict(round_trip(a.state_dict()))
+    assert b.disc_due == a.disc_due == 120
+    for learner in (a, b):
+        learner.ingest(transitions(30, 0.3, seed=2))
+        learner.update(3)
+    assert a.disc_updates == b.disc_updates == 2
+    assert digest(a) == digest(b)
+
+
+# --- discriminator input and regularisation ---
+
+
+def test_disc_action_clip_keeps_d_inputs_inside_the_open_interval():
+    cfg = LearnerConfig(method="gail_sac", **SMALL, disc_action_clip=0.05)
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(saturated_human(200))
+    x = learner._discriminator_input()
+    assert x[:, OBS:].abs().max().item() == pytest.approx(0.95)
+    assert len(learner.replay.human) > 0 and np.abs(learner.replay.human.data["action"][:len(learner.replay.human)]).max() == 1.0
+
+
+def test_disc_action_clip_cuts_the_imitation_gradient_where_it_binds():
+    """With ε = 0.5 and a policy pushed to saturation, the D term adds no gradient to clipped actions."""
+    cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1}, disc_action_clip=0.49)
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(saturated_human(200))
+    learner.update(1)  # D trained once, so the imitation term is on
+    with torch.no_grad():  # a saturated policy: huge output bias on the mean
+        learner.actor.net.layers[-1].bias[..., :ACT] += 20.0
+    plain = Learner.from_state_dict(round_trip(learner.state_dict()))
+    learner.update(1)
+    m = learner.metrics()
+    assert "loss/imitation" in m
+    # every ã is clipped (|ã| ≈ 1 > 0.51), so the actor gradient equals SAC's: compare against the
+    # same state with ω = 0 (the D term removed)
+    no_d = Learner(OBS, ACT, LearnerConfig(**{**plain.config.__dict__, "omega": 0.0}))
+    state = round_trip(plain.state_dict())
+    state["config"] = dict(state["config"], omega=0.0)
+    no_d.load_state_dict(state)
+    no_d.update(1)
+    for p, q in zip(learner.actor.parameters(), no_d.actor.parameters()):
+        torch.testing.assert_close(p.grad, q.grad)
+
+
+def test_human_action_clip_stores_human_actions_inside_the_interval():
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, human_action_clip=0.02))
+    batch = saturated_human(200)
+    batch["action"][~batch["human"]] = 1.0  # agent actions stay as sent
+    learner.ingest(batch)
+    n_e, n_a = len(learner.replay.human), len(learner.replay.agent)
+    assert np.abs(learner.replay.human.data["action"][:n_e]).max() == pytest.approx(0.98)
+    assert (learner.replay.agent.data["action"][:n_a] == 1.0).all()
+    assert (batch["action"][batch["human"]] != 0.98).any()  # the caller's arrays are not modified
+
+
+def test_disc_input_noise_has_the_configured_std():
+    b = transitions(300, 0.5, seed=4)
+    plain = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL))
+    noisy = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, disc_input_noise=0.3))
+    for learner in (plain, noisy):
+        learner.ingest(b)
+    diffs = torch.cat([(noisy._discriminator_input() - plain._discriminator_input()).flatten() for _ in range(20)])
+    assert diffs.std().item() == pytest.approx(0.3, rel=0.05)  # same replay draws, noise added on top
+    assert abs(diffs.mean().item()) < 0.02
+
+
+def test_label_smoothing_loss_by_hand():
+    lh, la, s = torch.tensor([2.0]), torch.tensor([-1.0]), 0.1
+
+    def bce(logit, target):
+        p = 1 / (1 + math.exp(-logit))
+        return -(target * math.log(p) + (1 - target) * math.log(1 - p))
+
+    want = bce(2.0, 0.9) + bce(-1.0, 0.1)
+    assert discriminator_loss(lh, la, s).item() == pytest.approx(want, rel=1e-6)
+    assert discriminator_loss(lh, la, 0.0).item() == pytest.approx(bce(2.0, 1.0) + bce(-1.0, 0.0), rel=1e-6)
+
+
+def reference_disc(learner: Learner) -> Discriminator:
+    d = Discriminator(OBS, ACT, SMALL["hidden"])
+    d.load_state_dict(learner.disc.state_dict())
+    return d
+
+
+@pytest.mark.parametrize("knobs", [dict(disc_label_smoothing=0.1), dict(disc_grad_penalty=2.0),
+                                   dict(disc_grad_penalty=2.0, disc_label_smoothing=0.2)])
+def test_discriminator_gradient_matches_autograd_reference(knobs):
+    """D's step gradient (hand-written with smoothing, autograd with the penalty) equals the loss's."""
+    cfg = LearnerConfig(method="gail_sac", **SMALL, **knobs)
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(saturated_human(200))
+    learner._discriminator_step({})  # Adam state exists; D has moved once
+    ref = reference_disc(learner)
+    gen_state = learner._gen.get_state()
+    learner._discriminator_step({})
+    x, B = learner._xd.clone(), cfg.batch_size
+    logits = ref.net(x)[0, :, 0]
+    loss = discriminator_loss(logits[:B], logits[B:], cfg.disc_label_smoothing)
+    if cfg.disc_grad_penalty:
+        mix = torch.rand(B, 1, generator=torch.Generator().set_state(gen_state))
+        x_hat = (mix * x[:B] + (1 - mix) * x[B:]).requires_grad_(True)
+        (g_x,) = torch.autograd.grad(ref.net(x_hat).sum(), x_hat, create_graph=True)
+        loss = loss + cfg.disc_grad_penalty * gradient_penalty(g_x)
+    grads = torch.autograd.grad(loss, list(ref.parameters()))
+    for g, p in zip(grads, learner.disc.parameters()):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+    if cfg.disc_grad_penalty:
+        assert "disc/grad_penalty" in learner.update(1)
+
+
+def test_gradient_penalty_by_hand():
+    g = torch.tensor([[3.0, 4.0], [0.0, 0.0]])  # norms 5 and 0
+    assert gradient_penalty(g).item() == pytest.approx((16 + 1) / 2)
+
+
+# --- entropy handling ---
+
+
+def test_fixed_alpha_stays_fixed():
+    learner = trained("gail_sac", fixed_alpha=0.2)
+    assert learner.log_alpha.item() == np.float32(math.log(0.2))  # exactly its float32 start value
+    assert learner.metrics()["alpha"] == pytest.approx(0.2)
+
+
+def test_log_alpha_bounds_hold_every_update():
+    lo, hi = math.log(0.5), math.log(0.9)
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, log_alpha_min=lo, log_alpha_max=hi,
+                                              lr=0.05))  # a large lr makes log α move fast
+    learner.ingest(transitions(300, 0.3, seed=1))
+    seen = []
+    for _ in range(30):
+        learner.update(1)
+        seen.append(learner.log_alpha.item())
+        assert lo - 1e-7 <= seen[-1] <= hi + 1e-7
+    assert max(seen) - min(seen) > 0.05  # it did move, within the bounds
+    unbounded = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, lr=0.05))
+    unbounded.ingest(transitions(300, 0.3, seed=1))
+    unbounded.update(30)
+    assert not lo <= unbounded.log_alpha.item() <= hi  # the bounds are what kept it there
+
+
+def test_target_entropy_sets_the_temperature_direction():
+    """α rises when the entropy is below target and falls when above: a target of +10 (unreachable
+    for 2 action dims) drives α up, one of −10 drives it down."""
+    up = trained("gail_sac", target_entropy=10.0)
+    down = trained("gail_sac", target_entropy=-10.0)
+    assert up.log_alpha.item() > 0 > down.log_alpha.item()
+
+
+# --- batch composition ---
+
+
+def marked(n: int, human: bool, seed: int) -> dict:
+    b = transitions(n, human_fraction=1.0 if human else 0.0, seed=seed)
+    b["reward"][:] = 1.0 if human else -1.0  # the reward tells which buffer a row came from
+    return b
+
+
+@pytest.mark.parametrize("share", [0.5, 0.25])
+def test_human_share_fixes_the_sac_batch_composition(share):
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, human_share=share))
+    learner.ingest(marked(20, True, 1))
+    learner.ingest(marked(400, False, 2))  # uniform sampling would give ~5 % human
+    for _ in range(10):
+        reward = learner._sac_batch()["reward"]
+        assert (reward == 1.0).float().mean().item() == share
+    uniform = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **{**SMALL, "batch_size": 256}))
+    uniform.ingest(marked(20, True, 1))
+    uniform.ingest(marked(400, False, 2))
+    assert (uniform._sac_batch()["reward"] == 1.0).float().mean().item() < 0.15
+
+
+def test_human_share_falls_back_to_uniform_without_human_data():
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, human_share=0.5))
+    learner.ingest(marked(100, False, 2))
+    assert (learner._sac_batch()["reward"] == -1.0).all()
+    learner.update(2)
+    assert learner.updates == 2
+
+
+# --- validation ---
+
+
+@pytest.mark.parametrize("bad, word", [
+    (dict(disc_every_env_steps=0), "disc_every_env_steps"),
+    (dict(disc_every_env_steps=10, disc_every=2), "two schedules"),
+    (dict(disc_action_clip=0.5), "disc_action_clip"),
+    (dict(human_action_clip=-0.1), "human_action_clip"),
+    (dict(disc_label_smoothing=0.7), "disc_label_smoothing"),
+    (dict(disc_input_noise=-1.0), "disc_input_noise"),
+    (dict(disc_grad_penalty=float("nan")), "disc_grad_penalty"),
+    (dict(fixed_alpha=0.0), "fixed_alpha"),
+    (dict(log_alpha_min=1.0, log_alpha_max=0.0), "log_alpha_min"),
+    (dict(human_share=1.0), "human_share"),
+])
+def test_bad_knobs_are_rejected_by_name(bad, word):
+    with pytest.raises(ValueError, match=word):
+        LearnerConfig(**bad)
