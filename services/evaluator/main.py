@@ -101,6 +101,9 @@ def run(args, stop: threading.Event | None = None) -> int:
     except Exception as exc:  # zenoh.ZError: router unreachable
         print(f"[evaluator] {exc}", file=sys.stderr)
         return 1
+    from common.tblog import open_log
+
+    tb = open_log(cfg.run_dir)  # TensorBoard event files: one point per evaluation
     code = 0
     with session:
         weights_sub = session.declare_subscriber(K.weights, zenoh.handlers.RingChannel(1))
@@ -129,10 +132,9 @@ def run(args, stop: threading.Event | None = None) -> int:
                     stop.wait(0.05)
                     continue
                 metrics_pub.put(encode("metrics", core.metrics_message(row)))
-                print(f"[evaluator] v{row['policy_version']} env_steps {row['env_steps']} return "
-                      f"{row['return_mean']:.2f} ± {row['return_std']:.2f} lost {row['camera_losses']} "
-                      f"success {row['success_rate']:.2f} interventions {row['interventions']} ({row['eval_s']:.1f} s)",
-                      flush=True)
+                if tb is not None:
+                    tb.evaluation(row)
+                print(evaluation_line(row), flush=True)
                 if core.reached():
                     print(f"[evaluator] evaluated a version with env_steps >= {cfg.until_env_steps}; exiting",
                           flush=True)
@@ -144,8 +146,17 @@ def run(args, stop: threading.Event | None = None) -> int:
             weights_sub.undeclare()
             leases_sub.undeclare()
             restore_signals()
+            if tb is not None:
+                tb.close()
     print("[evaluator] stats " + json.dumps(core.stats()), flush=True)
     return code
+
+
+def evaluation_line(row: dict) -> str:
+    """The one line printed per evaluation (`proctor up` shows these on its stdout)."""
+    return (f"[evaluator] v{row['policy_version']} env_steps {row['env_steps']} return "
+            f"{row['return_mean']:.2f} ± {row['return_std']:.2f} lost {row['camera_losses']} "
+            f"success {row['success_rate']:.2f} interventions {row['interventions']} ({row['eval_s']:.1f} s)")
 
 
 def _wait_for_learner_exit(session, K, timeout: float, stop: threading.Event) -> bool:

@@ -181,6 +181,9 @@ def run(args, stop: threading.Event | None = None) -> int:
     except Exception as exc:  # zenoh.ZError: router unreachable
         print(f"[learner] {exc}", file=sys.stderr)
         return 1
+    from common.tblog import open_log
+
+    tb = open_log(run_dir)  # TensorBoard event files: the stats published below (losses, α, discriminator)
     with session:
         weights_pub = session.declare_publisher(K.weights, congestion_control=zenoh.CongestionControl.BLOCK,
                                                 reliability=zenoh.Reliability.RELIABLE)
@@ -240,7 +243,10 @@ def run(args, stop: threading.Event | None = None) -> int:
                 now = time.monotonic()
                 publish_flow(now)
                 if now >= next_stats:
-                    stats_pub.put(encode("learner_stats", service.stats_message(now, queue=len(inbox))))
+                    stats_msg = service.stats_message(now, queue=len(inbox))
+                    stats_pub.put(encode("learner_stats", stats_msg))
+                    if tb is not None:
+                        tb.learner_stats(stats_msg["stats"])
                     next_stats = now + cfg.stats_every
                 if now >= next_ckpt:
                     save()
@@ -268,6 +274,8 @@ def run(args, stop: threading.Event | None = None) -> int:
             token.undeclare()
             restore_signals()
             service.close_journal()
+            if tb is not None:
+                tb.close()
     (run_dir / "summary.json").write_text(json.dumps(service.summary_fields(), indent=2) + "\n")
     print("[learner] stats " + json.dumps(service.stats()), flush=True)
     return 0

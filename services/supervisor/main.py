@@ -136,6 +136,7 @@ class SupervisorService:
         self._settle_until: float | None = None  # see budget_settled
         self.ready = threading.Event()
         """set once every Zenoh entity is declared (tests wait for it)"""
+        self.tb = self._open_tensorboard(cfg.run_dir)
 
     # ------------------------------------------------------------------ callbacks (decode and queue only)
 
@@ -221,7 +222,25 @@ class SupervisorService:
                             self._leases_pub, self._events_pub):
                     pub.undeclare()
         self.sup.close()
+        if self.tb is not None:
+            self.tb.close()
         return self.stats()
+
+    @staticmethod
+    def _open_tensorboard(run_dir: str | None):
+        """TensorBoard event files in the run directory (none without one); the leases count goes on
+        from the intervention log of a restarted supervisor."""
+        from common.tblog import count_lease_starts, open_log
+
+        tb = open_log(run_dir)
+        if tb is not None:
+            tb.leases = count_lease_starts(Path(run_dir) / "interventions.jsonl")
+        return tb
+
+    def _log_events(self, events: list[dict]) -> None:
+        """The budget after these intervention events, in the TensorBoard event files."""
+        if self.tb is not None and events:
+            self.tb.interventions(events, self.sup.budget())
 
     def budget_settled(self, now: float) -> bool:
         """Whether the used steps may be published: always in a fresh run; after a restart once every
@@ -284,9 +303,11 @@ class SupervisorService:
             self._sync_pub(state["actor"]).put(encode("sync", sync_message(
                 state, sup.epoch(state["actor"]), cmds, time.time())))
         sup.checkpoint(now)  # counted steps reach the disk at most `checkpoint_every` s late
-        for ev in sup.pop_events():
+        events = sup.pop_events()
+        for ev in events:
             self._events_pub.put(encode("intervention", ev))
             self.published["intervention"] += 1
+        self._log_events(events)
 
     def _tick_in_lock_step(self, now: float) -> None:
         """--sync: every state in arrival order gets the serial topology's answer (`answer_state`) on
@@ -315,6 +336,7 @@ class SupervisorService:
             for ev in answer.events:
                 self._events_pub.put(encode("intervention", ev))
                 self.published["intervention"] += 1
+            self._log_events(answer.events)
             self._sync_pub(state["actor"]).put(encode("sync", answer.sync_message(
                 state, sup.epoch(state["actor"]), time.time())))
 
