@@ -55,6 +55,10 @@ def cmd_experiment(args) -> int:
 
         argv = ["--results", args.results, "--runs", args.runs] + (["--jobs", str(args.jobs)] if args.jobs else [])
         return up_vs_train(argv + (["--aggregate-only"] if args.aggregate_only else []))
+    if args.name == "ablations":
+        from proctor.ablations import main as ablations
+
+        return ablations(args)
     from proctor.experiments import aggregate, run_experiment
 
     profile = "quick" if args.quick else "full"
@@ -150,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     chaos.set_defaults(func=chaos_run)
 
     exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")
-    exp.add_argument("name", choices=("active-track", "gauze-retrieve", "up-vs-train"),
+    exp.add_argument("name", choices=("active-track", "gauze-retrieve", "up-vs-train", "ablations"),
                      help="up-vs-train: the ActiveTrack protocol in both topologies (proctor/up_vs_train.py)")
     exp.add_argument("--quick", action="store_true", help="fewer seeds, shorter evaluation (~30 min)")
     exp.add_argument("--jobs", type=int, help="cells run in parallel (default: CPU count)")
@@ -159,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--results", default="results")
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
+    from proctor.ablations import add_arguments as ablations_arguments
+
+    ablations_arguments(exp)  # --variants, --tasks, --seeds (ablations only)
     exp.set_defaults(func=cmd_experiment)
 
     secure = sub.add_parser("secure", help="credentials and access control for a deployment's router")

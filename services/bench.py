@@ -438,18 +438,23 @@ def _stall_figures(trials: list[dict]) -> dict:
 def bench_hold(endpoint: str, prefix: str, trials: int, deadline: float, load: int, log_dir: Path,
                actor_args: tuple = ()) -> dict:
     """`trials` stalls per condition (unloaded; with `load` > 0 also loaded, interleaved) against a
-    real supervisor (no oracle) and actor (its stream journaled in a run dir, as under proctor up)."""
+    real supervisor (no oracle) and actor (its stream journaled in a run dir, as under proctor up;
+    paced at the task's control period, or half the deadline if that is shorter)."""
     import zenoh
 
     from common.protocol import Keys
+    from common.tasks import CONTROL_PERIOD
     from common.transport import TransportConfig, open_session
+
+    control_period = min(CONTROL_PERIOD, deadline / 2)
 
     K = Keys(prefix)
     actor = "hold-actor"
     sup_argv = ("supervisor", "--router", endpoint, "--prefix", prefix, "--no-oracle", "--ttl", "5",
                 "--run-dir", str(log_dir / "hold-supervisor"))
     actor_argv = ("actor", "--actor-id", actor, "--router", endpoint, "--prefix", prefix, "--deadline", str(deadline),
-                  "--step-rate", "200", "--run-dir", str(log_dir / "hold-actor"), *actor_args)
+                  "--step-rate", "200", "--control-period", str(control_period), "--run-dir", str(log_dir / "hold-actor"),
+                  *actor_args)
     conditions = ["unloaded", "loaded"] if load > 0 else ["unloaded"]
     results: dict[str, list[dict]] = {c: [] for c in conditions}
     failed: Counter = Counter()
@@ -468,7 +473,8 @@ def bench_hold(endpoint: str, prefix: str, trials: int, deadline: float, load: i
             except TimeoutError:
                 failed[condition] += 1
         set_load(False)
-    return {"deadline_ms": 1e3 * deadline, "trials": trials, "load_processes": load, "failed_trials": dict(failed),
+    return {"deadline_ms": 1e3 * deadline, "control_period_ms": 1e3 * control_period, "actor_args": list(actor_args),
+            "trials": trials, "load_processes": load, "failed_trials": dict(failed),
             **{c: _stall_figures(ts) for c, ts in results.items()}}
 
 

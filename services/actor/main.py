@@ -19,6 +19,18 @@ Real time: a liveliness subscriber (with history) on `P/actor/{id}/watch/*` tell
 stations watch; while one does, or a person's station drives, the core paces env steps at
 `--control-period` (0.05 s; 0: off). Unwatched actors and the oracle step as fast as before.
 
+Hold (watchdog thread): a thread of its own waits for the core's watchdog deadline and latches hold
+there (`ActorCore.check_watchdog`), holding the service's lock (the main loop holds it while it
+uses the core's control state: inputs, `tick`, `state_message`), and publishes the hold state at
+once, whatever the main loop is doing: an env step, the outbox's fsync (`drain` runs outside the
+lock), a frame render, a weights load, or waiting to be scheduled. Where permitted it runs at
+SCHED_FIFO priority `WATCHDOG_RT_PRIORITY` (else nice `WATCHDOG_NICE`, else normal; the outcome is
+logged and in the summary), so CPU-bound neighbours do not delay its wake-up. Controls and commands
+are stamped when Zenoh hands them over, and the core sees that time: a command that arrived within
+the deadline counts as in time even if the main loop handles it later, and while one waits in the
+inbox the watchdog thread leaves the decision to the main loop. `--watchdog-thread off` leaves
+the deadline to the main loop alone (as before); lock-step mode never starts the thread.
+
 Weights: a ring channel of 1 on `P/learner/weights` plus a background thread that queries the
 learner's queryable until some weights are loaded (retrying with back-off); meanwhile the actor
 acts (random actions by default), and it keeps acting when the learner goes away or restarts.
@@ -55,6 +67,12 @@ SYNC_PERIOD = CONTROL_PERIOD
 MAX_WAIT = 0.05
 #: a clean stop waits at most this many seconds for the acks of the batches it holds
 ACK_LINGER = 5.0
+#: the watchdog thread's SCHED_FIFO priority where permitted (1..99: above every normal thread)
+WATCHDOG_RT_PRIORITY = 10
+#: the watchdog thread's nice value where SCHED_FIFO is refused but a negative nice is permitted
+WATCHDOG_NICE = -10
+#: seconds the watchdog thread waits, at a due deadline, for the main loop to handle a queued input
+WATCHDOG_DEFER = 0.001
 
 
 @dataclass
@@ -64,6 +82,11 @@ class ActorServiceOptions:
     sync: bool = False
     """lock-step mode: one state per step, answered by the supervisor, one batch per step, answered by
     the learner, on a logical clock (reproduces proctor train)"""
+    watchdog_thread: bool = True
+    """latch hold from a thread of its own at the deadline (off: only the main loop checks it, between
+    its other work)"""
+    realtime: bool = True
+    """raise the watchdog thread's scheduling priority (SCHED_FIFO, else a negative nice) where permitted"""
 
 
 #: the `proctor actor` flags derived from ActorConfig (common/config.py)
@@ -76,7 +99,7 @@ ACTOR_OPTIONS = (
     Option("state_rate_hz", flag="--state-rate"), Option("flow_control"),
     Option("run_dir", env="PROCTOR_ACTOR_RUN_DIR"), Option("resend_interval"),
 )
-SERVICE_OPTIONS = (Option("sync", env="PROCTOR_SYNC"),)
+SERVICE_OPTIONS = (Option("sync", env="PROCTOR_SYNC"), Option("watchdog_thread"), Option("realtime"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,16 +125,41 @@ def run(args) -> int:
         return 2
     print("[actor] config " + json.dumps({"actor": dataclasses.asdict(cfg),
                                           "transport": {"router": tc.router, "prefix": tc.prefix}}), flush=True)
-    service = ActorService(cfg, tc, sync=args.sync)
+    service = ActorService(cfg, tc, sync=args.sync, watchdog_thread=args.watchdog_thread, realtime=args.realtime)
     with stop_on_signals(service.stop):
         return service.run()
 
 
 
+def raise_thread_priority(what: str, realtime: bool = True) -> str:
+    """Raise the calling thread's scheduling priority: SCHED_FIFO at WATCHDOG_RT_PRIORITY if permitted,
+    else nice WATCHDOG_NICE if permitted, else none. Returns what it got (`fifo:10`, `nice:-10`,
+    `normal`, `normal (not asked)`) and logs it; a refusal is no error."""
+    if not realtime:
+        return "normal (not asked)"
+    tid = threading.get_native_id()
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(WATCHDOG_RT_PRIORITY))
+        got = f"fifo:{WATCHDOG_RT_PRIORITY}"
+    except (OSError, AttributeError) as fifo_exc:  # EPERM without CAP_SYS_NICE / RLIMIT_RTPRIO; not Linux
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, WATCHDOG_NICE)  # Linux: per thread
+            got = f"nice:{WATCHDOG_NICE}"
+        except (OSError, AttributeError) as nice_exc:
+            log.info("%s: normal priority (SCHED_FIFO refused: %s; nice %d refused: %s)", what, fifo_exc,
+                     WATCHDOG_NICE, nice_exc)
+            return "normal"
+        log.info("%s: nice %d (SCHED_FIFO refused: %s)", what, WATCHDOG_NICE, fifo_exc)
+        return got
+    log.info("%s: SCHED_FIFO priority %d", what, WATCHDOG_RT_PRIORITY)
+    return got
+
+
 class ActorService:
     """The Zenoh shell of one actor; `run()` blocks until stopped or `max_env_steps`, returns 0."""
 
-    def __init__(self, cfg: ActorConfig, tc: TransportConfig, sync: bool = False):
+    def __init__(self, cfg: ActorConfig, tc: TransportConfig, sync: bool = False, watchdog_thread: bool = True,
+                 realtime: bool = True):
         if sync:  # lock-step: the answers pace the actor, not flow credit or the wall clock
             cfg = dataclasses.replace(cfg, flow_control=False, control_period=0.0, step_rate_hz=None)
         self.cfg, self.tc, self.sync = cfg, tc, sync
@@ -128,6 +176,16 @@ class ActorService:
         self._frame_pub = None
         self.ready = threading.Event()
         """set once the session and every declaration are up (tests wait on it)"""
+        self.watchdog_thread = watchdog_thread and not sync
+        self.realtime = realtime
+        self.watchdog_priority: str | None = None
+        """what the watchdog thread's priority request got (`raise_thread_priority`), once it runs"""
+        self._lock = threading.RLock()
+        """guards the core's control state: the main loop's inputs, ticks and states, the watchdog's latch"""
+        self._rearm = threading.Event()  # the watchdog's reference may have moved: the thread recomputes
+        self._inputs_lock = threading.Lock()
+        self._inputs_queued = 0  # controls and commands queued by Zenoh callbacks ...
+        self._inputs_handled = 0  # ... and handled by the main loop
 
     def stop(self) -> None:
         """Ask the loop to finish (thread- and signal-safe)."""
@@ -155,8 +213,8 @@ class ActorService:
             return 1
         me = cfg.actor_id
         with session:
-            session.declare_subscriber(k.control(me), lambda s: self._inbox.put(("control", s.payload.to_bytes())))
-            session.declare_subscriber(k.cmd(me), lambda s: self._inbox.put(("cmd", s.payload.to_bytes())))
+            session.declare_subscriber(k.control(me), lambda s: self._queue_input("control", s.payload.to_bytes()))
+            session.declare_subscriber(k.cmd(me), lambda s: self._queue_input("cmd", s.payload.to_bytes()))
             # the supervisor's answers: to every state in lock-step mode, to help requests otherwise
             session.declare_subscriber(k.sync(me), lambda s: self._inbox.put(("sync", s.payload.to_bytes())))
             weights_sub = session.declare_subscriber(k.weights, zenoh.handlers.RingChannel(1))
@@ -181,11 +239,19 @@ class ActorService:
             token = session.liveliness().declare_token(k.alive("actor", me))
             fetcher = threading.Thread(target=self._fetch_weights, args=(session,), name=f"{me}-weights", daemon=True)
             fetcher.start()
+            watchdog = None
+            if self.watchdog_thread:
+                watchdog = threading.Thread(target=self._watchdog, args=(core, pubs["state"]), name=f"{me}-watchdog",
+                                            daemon=True)
+                watchdog.start()
             self.ready.set()
             try:
                 (self._sync_loop if self.sync else self._loop)(core, weights_sub, pubs)
             finally:
                 self._stop.set()
+                self._rearm.set()
+                if watchdog is not None:
+                    watchdog.join(timeout=3.0)
                 now = time.monotonic()
                 try:  # flush: the learner gets every transition of a clean stop
                     for msg in core.drain(now, force=True):
@@ -202,6 +268,7 @@ class ActorService:
             "transitions_produced": core.outbox.transitions_produced, "human_produced": core.outbox.human_produced,
             "unacked_batches": core.unacked_batches, "incarnation": core.incarnation,
             "rejects": core.rejects.snapshot(), "stats": dict(core.stats),
+            "watchdog_priority": self.watchdog_priority,
         }
         print("[actor] done " + json.dumps(self.summary), flush=True)
         core.close()
@@ -215,21 +282,25 @@ class ActorService:
             self._poll_weights(core, weights_sub)
             if core.finished:
                 break
-            now = time.monotonic()
-            self._take_help_answer(core)
-            stepped = core.tick(now)  # False before the next step slot, or while asking for help
-            for msg in core.drain(now):
+            with self._lock:
+                now = time.monotonic()
+                self._take_help_answer(core)
+                stepped = core.tick(now)  # False before the next step slot, or while asking for help
+                if stepped and core.control_mode == "human":
+                    self._rearm.set()  # the pending command was consumed: the watchdog counts from it now
+            for msg in core.drain(now):  # outside the lock: its fsync must not delay a hold
                 pubs["transitions"].put(encode("transitions", msg))
-            key = (core.mode, core.epoch, core.station)
-            human_step = stepped and core.last_human
-            asking = core.waiting_for_help and (self._asked is None or self._asked[0] != core.env_steps)
-            if (key != last_key or human_step or asking or (stepped and now - last_state >= state_period)
-                    or now - last_state >= STATE_IDLE_PERIOD):
-                state = core.state_message(now)
-                pubs["state"].put(encode("state", state))
-                last_state, last_key = now, (core.mode, core.epoch, core.station)
-                if asking:  # a help request (idle states repeat it until an answer comes)
-                    self._asked = (core.env_steps, state["seq"])
+            with self._lock:
+                key = (core.mode, core.epoch, core.station)
+                human_step = stepped and core.last_human
+                asking = core.waiting_for_help and (self._asked is None or self._asked[0] != core.env_steps)
+                if (key != last_key or human_step or asking or (stepped and now - last_state >= state_period)
+                        or now - last_state >= STATE_IDLE_PERIOD):
+                    state = core.state_message(time.monotonic())
+                    pubs["state"].put(encode("state", state))
+                    last_state, last_key = now, (core.mode, core.epoch, core.station)
+                    if asking:  # a help request (idle states repeat it until an answer comes)
+                        self._asked = (core.env_steps, state["seq"])
             if "frame" in pubs and core.frame_due(now):
                 pubs["frame"].put(encode("frame", core.frame_message(now)))
             if not stepped:
@@ -245,11 +316,12 @@ class ActorService:
             if time.monotonic() - last_ack > 1.0:
                 break  # no ack for a second (they come every 0.5 s): no learner is listening
             try:
-                kind, payload = self._inbox.get(timeout=MAX_WAIT)
+                item = self._inbox.get(timeout=MAX_WAIT)
             except queue.Empty:
-                kind = None
+                item = (None,)
+            kind = item[0]
             if kind in ("ack", "learner_alive"):
-                self._handle(core, kind, payload)
+                self._handle(core, *item)
                 last_ack = time.monotonic() if kind == "ack" else last_ack
             for msg in core.drain(time.monotonic(), force=True):
                 pubs["transitions"].put(encode("transitions", msg))
@@ -316,10 +388,47 @@ class ActorService:
         waits = [MAX_WAIT, last_state + STATE_IDLE_PERIOD - now]
         if core.mode == "agent" or core.pending_action is not None:
             waits.append(core.step_wait(now))  # the next step slot
-        waits += [core.watchdog_remaining(now), core.batch_wait(now), core.frame_wait(now)]
+        if not self.watchdog_thread:  # else the watchdog thread wakes at the deadline, not this loop
+            waits.append(core.watchdog_remaining(now))
+        waits += [core.batch_wait(now), core.frame_wait(now)]
         return max(0.0, min(w for w in waits if w is not None))
 
+    # ------------------------------------------------------------------ watchdog
+
+    def _watchdog(self, core: ActorCore, state_pub) -> None:
+        """The watchdog thread: sleep until the core's deadline (or a rearm), latch hold there."""
+        self.watchdog_priority = raise_thread_priority(f"actor {self.cfg.actor_id} watchdog", self.realtime)
+        while not self._stop.is_set():
+            self._rearm.clear()
+            with self._lock:
+                remaining = core.watchdog_remaining(time.monotonic())
+            if remaining is not None and remaining <= 0 and not self._latch_if_due(core, state_pub):
+                remaining = WATCHDOG_DEFER  # an input waits for the main loop, or the deadline is only just due
+            self._rearm.wait(MAX_WAIT if remaining is None else max(remaining, 0.0))
+
+    def _latch_if_due(self, core: ActorCore, state_pub) -> bool:
+        """Latch hold if the deadline has passed and no control or command waits in the inbox (the
+        main loop decides on those: one may be in time), and publish the hold state; True if latched."""
+        with self._lock:
+            now = time.monotonic()  # before the count: an input queued after it arrived after `now`
+            with self._inputs_lock:
+                waiting = self._inputs_queued != self._inputs_handled
+            if waiting or not core.check_watchdog(now):
+                return False
+            core.stats["watchdog_thread_holds"] += 1
+            try:
+                state_pub.put(encode("state", core.state_message(time.monotonic())))
+            except Exception as exc:  # the session may be closing; the main loop publishes the hold too
+                log.warning("actor %s: hold state not published: %s", self.cfg.actor_id, exc)
+        return True
+
     # ------------------------------------------------------------------ inputs
+
+    def _queue_input(self, kind: str, payload: bytes) -> None:
+        """Zenoh callback for a control or command: counted, stamped with its arrival time, queued."""
+        with self._inputs_lock:
+            self._inputs_queued += 1
+        self._inbox.put((kind, payload, time.monotonic()))
 
     def _on_watch_token(self, sample) -> None:
         """Liveliness callback on P/actor/{id}/watch/*: only queues (station, present)."""
@@ -351,8 +460,22 @@ class ActorService:
                 return
             self._handle(core, *item)
 
-    def _handle(self, core: ActorCore, kind: str, payload: bytes) -> None:
-        now = self._clock()
+    def _handle(self, core: ActorCore, kind: str, payload, arrived: float | None = None) -> None:
+        """One inbox item; a control or command (stamped `arrived`) under the lock, then the watchdog rearmed."""
+        if kind == "weights":  # a reply of the start-up query: the policy only, not the control state
+            self._load_weights(core, payload)
+            return
+        with self._lock:
+            try:
+                self._handle_locked(core, kind, payload, arrived)
+            finally:
+                if arrived is not None:
+                    self._inputs_handled += 1
+                    self._rearm.set()
+
+    def _handle_locked(self, core: ActorCore, kind: str, payload, arrived: float | None) -> None:
+        # the core sees a control or command at its arrival (lock-step mode: the logical clock)
+        now = arrived if arrived is not None and not self.sync else self._clock()
         if kind == "control":
             try:
                 core.on_control(decode("control", payload), now)
@@ -395,8 +518,6 @@ class ActorService:
                 return
             if msg["actor"] == self.cfg.actor_id:
                 self._syncs[msg["role"]] = msg
-        elif kind == "weights":  # a reply of the start-up query
-            self._load_weights(core, payload)
         elif kind == "watch":
             station, present = payload
             core.on_watch(station, present)
