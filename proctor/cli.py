@@ -43,7 +43,7 @@ def cmd_train(args) -> int:
     import dataclasses
 
     print("[train] config " + json.dumps(dataclasses.asdict(cfg.resolved())))
-    summary = run_training(cfg)
+    summary = run_training(cfg, progress=True)
     summary.pop("rows")
     print(json.dumps(summary))
     return 0
@@ -65,8 +65,12 @@ def cmd_experiment(args) -> int:
     if args.aggregate_only:
         result = aggregate(args.name, profile, args.results)
     else:
-        result = run_experiment(args.name, profile, results=args.results, runs=args.runs, jobs=args.jobs,
-                                max_minutes=args.max_minutes, only=args.only)
+        try:
+            result = run_experiment(args.name, profile, results=args.results, runs=args.runs, jobs=args.jobs,
+                                    max_minutes=args.max_minutes, only=args.only, cell_index=args.cell_index)
+        except ValueError as exc:
+            print(f"[experiment] {exc}", file=sys.stderr)
+            return 2
     print(json.dumps(result))
     return 0
 
@@ -77,7 +81,8 @@ def cmd_bench_transport(args) -> int:
     parts = tuple(args.parts.split(","))
     result = bench_transport(actors=args.actors, batches=args.batches, batch=args.batch,
                              weights_broadcasts=args.broadcasts, takeover_trials=args.trials,
-                             deadline=args.deadline, parts=parts, load=args.load)
+                             deadline=args.deadline, parts=parts, load=args.load,
+                             actor_args=tuple(args.hold_actor_args.split()))
     _emit(result, args.json)
     return 0
 
@@ -160,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--jobs", type=int, help="cells run in parallel (default: CPU count)")
     exp.add_argument("--max-minutes", type=float, help="pause every cell (checkpointed) after this long")
     exp.add_argument("--only", help="run only cells whose key (method-bBUDGET-sSEED) contains this")
+    exp.add_argument("--cell-index", type=int, help="run only the N-th cell of the grid, without aggregating "
+                                                    "(a Kubernetes indexed Job's completion index; deploy/k8s/)")
     exp.add_argument("--results", default="results")
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
@@ -200,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--deadline", type=float, default=0.1, help="the actor's command deadline (s)")
     tr.add_argument("--parts", default="ingest,weights,takeover", help="any of ingest,weights,takeover,hold")
     tr.add_argument("--load", type=int, default=0, help="hold part: CPU-burning processes during every other stall")
+    tr.add_argument("--hold-actor-args", default="", help="hold part: extra `proctor actor` flags, e.g. '--realtime off'")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=cmd_bench_transport)
     stn = bench_sub.add_parser("stations", help="per device (joystick, keyboard, MTM): takeover -> first human step "
