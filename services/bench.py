@@ -320,6 +320,8 @@ def bench_takeover(endpoint: str, prefix: str, trials: int, deadline: float, log
 # run, interleaved, under the same background.
 
 BURNER = "while True:\n    pass\n"
+#: seconds a bench station's lease lives without renewal (a trial takes well under it)
+LEASE_TTL = 5.0
 
 
 def _summary_percentiles(xs_ms) -> dict:
@@ -384,6 +386,10 @@ class _StateLog:
                 self.cond.wait(min(left, 0.05))
 
 
+class TakeoverRefused(RuntimeError):
+    """The supervisor refused (or did not answer) a bench station's takeover."""
+
+
 def stall_trial(session, keys, states: _StateLog, cmd_pub, actor: str, station_id: str, commands: int = 5) -> dict:
     """Take `actor` over through the supervisor, send `commands` commands (each answering the state
     after the previous one was applied), stall, wait for the hold, release; returns the stall's
@@ -394,9 +400,9 @@ def stall_trial(session, keys, states: _StateLog, cmd_pub, actor: str, station_i
     st = StationCore(station_id, actor)
     mark = states.mark()
     replies = list(session.get(keys.takeover, payload=encode("takeover", st.takeover_message()), timeout=2.0))
-    reply = decode("lease_reply", replies[0].ok.payload)
-    if not st.on_lease_reply(reply, time.monotonic()):
-        raise RuntimeError(f"takeover refused: {reply['reason']}")
+    reply = decode("lease_reply", replies[0].ok.payload) if replies and replies[0].ok is not None else None
+    if reply is None or not st.on_lease_reply(reply, time.monotonic()):
+        raise TakeoverRefused(reply["reason"] if reply else "no reply")
     epoch = st.epoch
     try:
         _, state = states.wait(lambda m: m["mode"] == "human" and m["epoch"] == epoch, mark)
@@ -415,7 +421,7 @@ def stall_trial(session, keys, states: _StateLog, cmd_pub, actor: str, station_i
         t_seen, held = states.wait(lambda m: m["mode"] == "hold" and m["epoch"] == epoch, mark)
     finally:
         mark = states.mark()
-        session.get(keys.release, payload=encode("release", st.release_message()), timeout=2.0)
+        list(session.get(keys.release, payload=encode("release", st.release_message()), timeout=2.0))
     states.wait(lambda m: m["mode"] == "agent" and m["epoch"] > epoch, mark)
     hold = held["info"].get("hold") or {}
     return {"last_sent": last_sent, "seen": t_seen, "deadline": float(held["info"]["deadline"]),
@@ -450,7 +456,7 @@ def bench_hold(endpoint: str, prefix: str, trials: int, deadline: float, load: i
 
     K = Keys(prefix)
     actor = "hold-actor"
-    sup_argv = ("supervisor", "--router", endpoint, "--prefix", prefix, "--no-oracle", "--ttl", "5",
+    sup_argv = ("supervisor", "--router", endpoint, "--prefix", prefix, "--no-oracle", "--ttl", str(LEASE_TTL),
                 "--run-dir", str(log_dir / "hold-supervisor"))
     actor_argv = ("actor", "--actor-id", actor, "--router", endpoint, "--prefix", prefix, "--deadline", str(deadline),
                   "--step-rate", "200", "--control-period", str(control_period), "--run-dir", str(log_dir / "hold-actor"),
@@ -472,6 +478,11 @@ def bench_hold(endpoint: str, prefix: str, trials: int, deadline: float, load: i
                 results[condition].append(stall_trial(s, K, states, cmd_pub, actor, f"hold-station-{i}"))
             except TimeoutError:
                 failed[condition] += 1
+            except TakeoverRefused as exc:  # e.g. the last lease's release was lost: it ends with its TTL
+                failed[f"{condition}_refused"] += 1
+                print(f"[bench] hold trial {i}: takeover refused ({exc}); waiting for the lease to expire",
+                      file=sys.stderr)
+                time.sleep(LEASE_TTL + 0.5)
         set_load(False)
     return {"deadline_ms": 1e3 * deadline, "control_period_ms": 1e3 * control_period, "actor_args": list(actor_args),
             "trials": trials, "load_processes": load, "failed_trials": dict(failed),
