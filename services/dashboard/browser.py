@@ -39,8 +39,9 @@ DEADMAN_KEYS = ("space",)
 #: Gamepad API standard mapping: deadman buttons (RB, LB), jaw buttons (A close, B open)
 DEADMAN_BUTTONS, JAW_BUTTONS = (5, 4), {0: -1.0, 1: +1.0}
 GAMEPAD_DEADZONE = 0.1
-#: input older than this (s) counts as no input: the connection stalled or the page is gone
-STALE_S = 0.3
+#: input older than this (s) counts as no input: the connection stalled or the page is gone (the page
+#: sends 20 per second; a loaded machine delays some by a few hundred ms)
+STALE_S = 0.5
 MAX_KEYS, MAX_AXES, MAX_BUTTONS = 32, 16, 32
 
 

@@ -9,7 +9,7 @@ works on a machine without internet). The page talks to the server over one WebS
   this page's station, or null), `input` (keys held and the gamepad, 20 per second while driving).
 
 For tests and measurements the page keeps `window.proctor` = {metricsReceived, latencies (s, the
-evaluator's `sent` -> this page), lastState, teleop, framesReceived}.
+evaluator's `sent` -> this page), arrivals (policy_version, env_steps, wall time at this page), lastState, teleop, framesReceived}.
 """
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ box to see what it sees</span></div></section>
 </main>
 <script>
 "use strict";
-const P = window.proctor = {metricsReceived: 0, latencies: [], lastState: null, teleop: null, framesReceived: 0,
+const P = window.proctor = {metricsReceived: 0, latencies: [], arrivals: [], lastState: null, teleop: null, framesReceived: 0,
                             curve: [], budget: [], cameras: new Set(), drive: null, keys: new Set(), ws: null};
 const $ = (id) => document.getElementById(id);
 const fmt = (v, d = 2) => (v === null || v === undefined || Number.isNaN(v)) ? "–" :
@@ -137,6 +137,7 @@ function drawLine(canvas, series, xLabel, yLabel) {
 
 function onMetrics(m, live) {
   P.curve.push(m); P.metricsReceived += 1;
+  if (live) P.arrivals.push({policy_version: m.policy_version, env_steps: m.env_steps, at: Date.now() / 1000});
   if (live && m.sent) { P.latencies.push(Date.now() / 1000 - m.sent); $("metric-latency").textContent =
     (1000 * P.latencies[P.latencies.length - 1]).toFixed(0) + " ms"; }
   $("metric-version").textContent = m.policy_version; $("metric-env").textContent = m.env_steps;

@@ -90,4 +90,5 @@ class BrowserStation:
                 "leases": core.leases, "held": core.held, "lost": core.lost,
                 "engaged": bool(device is not None and device.engaged and core.active),
                 "device": device.status() if device is not None else "waiting for the actor's state",
-                "reason": core.lost_reason or core.reason, "exit": self.exit_code}
+                "reason": core.lost_reason or core.reason, "exit": self.exit_code,
+                "inputs": self.input.messages, "input_age_s": round(min(self.input.read(time.monotonic())["age"], 1e6), 3)}

@@ -1,0 +1,316 @@
+"""The dashboard in a real headless browser (Debian's chromium + chromium-driver, driven by selenium)
+against a real `proctor up --dashboard` deployment: router with authentication, learner, one actor,
+supervisor, evaluator and the dashboard, as processes.
+
+The run uses `--method sac` (no intervention budget: the oracle never takes over), so every human
+transition the learner holds comes from the browser station. The evaluator evaluates every 50
+trained env steps, one short episode, so that metrics come soon on a loaded machine.
+
+PROCTOR_DASHBOARD_SCREENSHOT=path.png writes a screenshot of the page while it drives an actor;
+PROCTOR_DASHBOARD_LATENCY=path.json writes the measured evaluator -> page latencies.
+"""
+import base64
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from common.protocol import Keys, decode
+from common.transport import TransportConfig, free_tcp_endpoint, open_session
+
+ROOT = Path(__file__).resolve().parents[3]
+CHROMEDRIVER, CHROMIUM = shutil.which("chromedriver"), shutil.which("chromium")
+pytestmark = pytest.mark.timeout(600)
+
+if not (CHROMEDRIVER and CHROMIUM):
+    if os.environ.get("CI"):
+        raise RuntimeError("the dashboard's browser tests need chromium and chromium-driver (.ci/run installs them)")
+    pytest.skip("no chromium / chromedriver (apt-get install chromium chromium-driver)", allow_module_level=True)
+
+webdriver = pytest.importorskip("selenium.webdriver")
+from selenium.webdriver.chrome.options import Options  # noqa: E402
+from selenium.webdriver.chrome.service import Service  # noqa: E402
+from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.common.keys import Keys as Key  # noqa: E402
+from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
+
+K = Keys()
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.05):
+    """The predicate's first truthy value within `timeout` s, else AssertionError naming `what`."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def test_compose(tmp_path: Path) -> Path:
+    """compose.yaml with quicker evaluations (every 50 trained env steps, one 50-step episode)."""
+    spec = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    spec["services"]["evaluator"]["command"] += ["--every-env-steps", "50", "--episodes", "1", "--episode-steps", "50"]
+    path = tmp_path / "compose.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+test_compose.__test__ = False  # a helper, not a test
+
+
+class Deployment:
+    """`proctor up --dashboard` running in the background; the test's own Zenoh view of actor-0."""
+
+    def __init__(self, tmp_path: Path):
+        self.run_dir = tmp_path / "run"
+        self.port = int(free_tcp_endpoint().rsplit(":", 1)[1])
+        self.url = f"http://127.0.0.1:{self.port}/"
+        self.endpoint = free_tcp_endpoint()
+        self.log = (tmp_path / "up.log").open("w")
+        self.up = subprocess.Popen(
+            [sys.executable, "-m", "services.run", "up", "--actors", "1", "--method", "sac", "--steps", "100000",
+             "--router", self.endpoint, "--run-dir", str(self.run_dir), "--compose", str(test_compose(tmp_path)),
+             "--without", "station", "--dashboard", f"127.0.0.1:{self.port}"],
+            cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, text=True)
+        self.password_file = self.run_dir / "secrets" / "dashboard-web.password"
+        wait_for(lambda: self.password_file.exists(), 60, "proctor up's secrets")
+        self.password = self.password_file.read_text().strip()
+        self.states: list[dict] = []
+        self.metrics_at: dict[int, float] = {}
+        """policy version -> wall time its metrics message reached the test's own subscriber"""
+        self._stop = threading.Event()
+        self._viewer = threading.Thread(target=self._watch_actor, daemon=True)
+        self._viewer.start()
+        wait_for(lambda: "actor-0" in [a["actor"] for a in (self.api_state(auth=True, quiet=True) or {}).get("actors", [])],
+                 120, "actor-0 in the dashboard's /api/state", poll=0.5)
+
+    def _watch_actor(self) -> None:
+        """Every state of actor-0, seen as the station user (allowed to read actor states)."""
+        station = (self.run_dir / "secrets" / "station.password").read_text().strip()
+        tc = TransportConfig(router=self.endpoint, user="station", password=station)
+        with open_session(tc) as session:
+            session.declare_subscriber(K.state("actor-0"),
+                                       lambda s: self.states.append({**decode("state", s.payload.to_bytes()),
+                                                                     "seen": time.monotonic()}))
+            watcher = (self.run_dir / "secrets" / "watcher.password").read_text().strip()
+            with open_session(TransportConfig(router=self.endpoint, user="watcher", password=watcher)) as w:
+                w.declare_subscriber(K.metrics, lambda s: self.metrics_at.setdefault(
+                    decode("metrics", s.payload.to_bytes())["policy_version"], time.time()))
+                self._stop.wait()
+
+    def api_state(self, auth: bool, quiet: bool = False):
+        request = urllib.request.Request(self.url + "api/state?history=0")
+        if auth:
+            token = base64.b64encode(f"researcher:{self.password}".encode()).decode()
+            request.add_header("Authorization", f"Basic {token}")
+        try:
+            with urllib.request.urlopen(request, timeout=10) as response:
+                return json.loads(response.read())
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            if quiet:
+                return None
+            raise
+
+    def actor(self, actor_id: str = "actor-0") -> dict | None:
+        state = self.api_state(auth=True)
+        return next((a for a in state["actors"] if a["actor"] == actor_id), None)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._viewer.join(10)
+        if self.up.poll() is None:
+            self.up.send_signal(signal.SIGINT)
+            try:
+                self.up.wait(90)
+            except subprocess.TimeoutExpired:
+                self.up.kill()
+                self.up.wait(10)
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def deployment(tmp_path_factory):
+    d = Deployment(tmp_path_factory.mktemp("dashboard"))
+    try:
+        yield d
+    finally:
+        d.close()
+        print((d.run_dir.parent / "up.log").read_text()[-3000:])
+
+
+def new_browser():
+    options = Options()
+    options.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu", "--window-size=1400,1250"):
+        options.add_argument(arg)
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+
+
+@pytest.fixture
+def browser():
+    drivers = []
+
+    def make():
+        drivers.append(new_browser())
+        return drivers[-1]
+
+    yield make
+    for d in drivers:
+        try:
+            d.quit()
+        except Exception:  # already quit by the test (closing the page)
+            pass
+
+
+def log_in(driver, deployment: Deployment, password: str | None = None) -> None:
+    driver.get(deployment.url)
+    WebDriverWait(driver, 30).until(lambda d: d.current_url.endswith("/login"))
+    driver.find_element(By.ID, "user").clear()
+    driver.find_element(By.ID, "user").send_keys("researcher")
+    driver.find_element(By.ID, "password").send_keys(deployment.password if password is None else password)
+    driver.find_element(By.ID, "login-button").click()
+
+
+def page_value(driver, script: str):
+    return driver.execute_script("return " + script)
+
+
+def test_a_login_is_required(deployment, browser):
+    with pytest.raises(urllib.error.HTTPError) as denied:
+        deployment.api_state(auth=False)
+    assert denied.value.code == 401
+    state = deployment.api_state(auth=True)
+    assert "actor-0" in [a["actor"] for a in state["actors"]]
+    driver = browser()
+    log_in(driver, deployment, password="not-the-password")
+    WebDriverWait(driver, 30).until(lambda d: "wrong user or password" in d.find_element(By.ID, "login-error").text)
+    assert driver.current_url.endswith("/login")
+    log_in(driver, deployment)
+    WebDriverWait(driver, 30).until(lambda d: d.find_element(By.ID, "conn").text == "live")
+    assert not driver.current_url.endswith("/login")
+
+
+def test_live_metrics_and_camera_frames_appear(deployment, browser):
+    driver = browser()
+    log_in(driver, deployment)
+    WebDriverWait(driver, 30).until(lambda d: d.find_element(By.ID, "conn").text == "live")
+    WebDriverWait(driver, 60).until(
+        lambda d: d.find_elements(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"]'))
+    # live: metrics pushed while the page is open (not those of the snapshot), each with its latency
+    WebDriverWait(driver, 400, poll_frequency=0.2).until(lambda d: page_value(d, "window.proctor.latencies.length") >= 3)
+    # evaluator message -> page: the page's arrival time minus the arrival at the test's own subscriber
+    arrivals = page_value(driver, "window.proctor.arrivals")
+    latencies = [a["at"] - deployment.metrics_at[a["policy_version"]] for a in arrivals
+                 if a["policy_version"] in deployment.metrics_at]
+    since_sent = page_value(driver, "window.proctor.latencies")  # from `sent`, stamped before the evaluator's file writes
+    shown = driver.find_element(By.ID, "metric-return").text
+    latest = deployment.api_state(auth=True)["metrics"]
+    assert float(shown) == pytest.approx(latest["return_mean"], abs=0.01) or latest["env_steps"] > int(
+        driver.find_element(By.ID, "metric-env").text)  # a newer evaluation may have come meanwhile
+    assert len(latencies) >= 3 and all(-0.05 < x < 2.0 for x in latencies), latencies
+    print(f"evaluator message -> page latency (s): {latencies}; from its `sent` stamp: {since_sent}")
+    if os.environ.get("PROCTOR_DASHBOARD_LATENCY"):
+        Path(os.environ["PROCTOR_DASHBOARD_LATENCY"]).write_text(json.dumps(
+            {"message_to_page_s": latencies, "sent_to_page_s": since_sent}) + "\n")
+    assert driver.find_element(By.ID, "learner-ups").text != "–"
+    # the camera: subscribed on demand, frames reach the page
+    driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] input.camera').click()
+    WebDriverWait(driver, 60).until(lambda d: page_value(d, "window.proctor.framesReceived") >= 2)
+    assert driver.find_element(By.CSS_SELECTOR, '#frames figure[data-actor="actor-0"] img').get_attribute(
+        "src").startswith("data:image/jpeg;base64,")
+
+
+def drive_with_keys(driver, deployment: Deployment) -> ActionChains:
+    """Log in, pick actor-0, hold space (the deadman) and the left arrow; wait until the page drives it."""
+    log_in(driver, deployment)
+    WebDriverWait(driver, 30).until(lambda d: d.find_element(By.ID, "conn").text == "live")
+    WebDriverWait(driver, 60).until(lambda d: d.find_elements(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"]'))
+    driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] button.drive').click()
+    WebDriverWait(driver, 30).until(lambda d: d.find_element(By.ID, "teleop-status").get_attribute("data-actor") == "actor-0")
+    keys = ActionChains(driver).key_down(Key.SPACE).key_down(Key.ARROW_LEFT)
+    keys.perform()
+    return keys
+
+
+def wait_engaged(driver, timeout: float = 90.0) -> None:
+    """Wait until the page's station drives; when the station asks for a fresh press of the deadman
+    (the actor held while it was held: e.g. input delayed on a loaded machine), press it again."""
+    status = driver.find_element(By.ID, "teleop-status")
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if status.get_attribute("data-engaged") == "true":
+            return
+        if "press the deadman again" in status.text:
+            ActionChains(driver).key_up(Key.SPACE).perform()
+            time.sleep(0.3)  # the release must reach the server as its own input message
+            ActionChains(driver).key_down(Key.SPACE).perform()
+        time.sleep(0.1)
+    raise AssertionError(f"the browser station never drove: {status.text}")
+
+
+def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(deployment, browser):
+    human_before = (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0)
+    assert human_before == 0  # sac: no oracle; only the browser station makes human transitions
+    driver = browser()
+    keys = drive_with_keys(driver, deployment)
+    status = driver.find_element(By.ID, "teleop-status")
+    wait_engaged(driver)
+    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 40)
+    WebDriverWait(driver, 30).until(
+        lambda d: d.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"]').get_attribute("data-mode") == "human")
+    if os.environ.get("PROCTOR_DASHBOARD_SCREENSHOT"):
+        driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] input.camera').click()
+        WebDriverWait(driver, 30).until(lambda d: page_value(d, "window.proctor.framesReceived") >= 2)
+        driver.save_screenshot(os.environ["PROCTOR_DASHBOARD_SCREENSHOT"])
+    # the actor moved under the browser station: its camera pose (obs[0:3]) changed while in human mode
+    ours = [s for s in deployment.states if s["mode"] == "human" and s["station"].startswith("web-researcher-")]
+    assert len(ours) >= 20
+    moved = np.linalg.norm(np.asarray(ours[-1]["obs"][:3]) - np.asarray(ours[0]["obs"][:3]))
+    assert moved > 1e-3, moved
+    # the deadman let go: the actor holds (within its deadline), and the steps are the learner's human transitions
+    ActionChains(driver).key_up(Key.ARROW_LEFT).key_up(Key.SPACE).perform()
+    released = time.monotonic()
+    hold = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= released and s["mode"] == "hold"), None),
+                    10, "actor-0 to hold after the deadman was released")
+    print(f"deadman released -> actor holds: {hold['seen'] - released:.3f} s")
+    cmds = int(status.get_attribute("data-cmds"))
+    executed = len({s["env_steps"] for s in ours})  # human steps the test saw the actor take
+    human = wait_for(lambda: (h := (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0))
+                     >= executed - 1 and h, 30, f"the learner's human transitions to reach the {executed} seen")
+    assert human <= cmds + 1, (human, cmds)  # only the browser station's commands made human transitions
+    log = (deployment.run_dir / "supervisor" / "interventions.jsonl").read_text()
+    assert '"station": "web-researcher-' in log.replace('":"', '": "')
+    del keys
+
+
+def test_closing_the_page_holds_the_actor(deployment, browser):
+    driver = browser()
+    drive_with_keys(driver, deployment)
+    status = driver.find_element(By.ID, "teleop-status")
+    wait_engaged(driver)
+    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 10)
+    wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", 10, "actor-0 in human mode")
+    driver.quit()  # the page closes with the deadman held
+    closed = time.monotonic()
+    hold = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= closed and s["mode"] == "hold"), None),
+                    10, "actor-0 to hold after the page closed")
+    print(f"page closed -> actor holds: {hold['seen'] - closed:.3f} s")
+    # then the station releases it to the agent
+    wait_for(lambda: next((s for s in deployment.states if s["seen"] > hold["seen"] and s["mode"] == "agent"), None),
+             20, "actor-0 back with the agent")
+    row = wait_for(lambda: (a := deployment.actor()) and a["mode"] == "agent" and a, 10, "/api/state: agent")
+    assert row["lease"] is None
