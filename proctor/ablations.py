@@ -1,0 +1,377 @@
+"""`proctor experiment ablations`: why GAIL-SAC trails IA-SAC, one hypothesis per variant (issue 11).
+
+A variant is a method plus `LearnerConfig` overrides (common/learner.py documents every knob); `paper`
+is GAIL-SAC exactly as Eq. 10-12 with ω = 4. A cell is variant × task × seed, one `proctor train`
+run (`run_training` with `TrainConfig.learner` = the variant's overrides) on the task's protocol:
+
+- ActiveTrack: the full protocol (10,000 env steps, budget 500, evaluation every 100 steps over 5);
+- GauzeRetrieve: 1,500 interventions over 40,000 env steps (evaluation every 1,000 over 100).
+
+Finished cells are JSON under `results/ablations/cells/<variant>-<task>-s<seed>.json`, with the git
+commit they ran at; cells in progress checkpoint under `runs/ablations/<key>/` and resume, so the
+study can be completed over several sessions. After each invocation every finished cell is
+aggregated into `results/ablations/README.md` (per variant: its hypothesis, its table row and an
+outcome sentence computed from the numbers) and learning-curve / learner-metric PNGs.
+"""
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import subprocess
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+TASKS = ("active_track", "gauze_retrieve")
+SEEDS = (0, 1, 2)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How one task's ablation cells are run."""
+
+    budget: int
+    steps: int
+    eval_every: int
+    eval_episodes: int
+
+
+PROTOCOLS = {
+    "active_track": Protocol(budget=500, steps=10_000, eval_every=100, eval_episodes=5),
+    "gauze_retrieve": Protocol(budget=1_500, steps=40_000, eval_every=1_000, eval_episodes=100),
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named learner variant: the method, its LearnerConfig overrides and the hypothesis it tests."""
+
+    hypothesis: str
+    learner: dict = field(default_factory=dict)
+    method: str = "gail_sac"
+
+
+_ALPHA_CAP = math.log(0.2)
+_SCHEDULE = dict(disc_every_env_steps=100, disc_steps=10)  # 1 D step per 10 env steps, in bursts
+
+VARIANTS: dict[str, Variant] = {
+    "paper": Variant("GAIL-SAC as the paper writes it (Eq. 10-12, ω = 4, D trained before every update): "
+                     "the reference every other variant changes one thing of."),
+    "ia_sac": Variant("IA-SAC on the same code and protocol: the bar GAIL-SAC has to reach.", method="ia_sac"),
+    "d_schedule": Variant("D is trained too often and becomes perfect (accuracy 1.00); Algorithm 1's "
+                          "'train discriminator now' every 100 env steps, 10 steps each (1/10 of paper's D steps).",
+                          dict(_SCHEDULE)),
+    "d_open_interval": Variant("D tells human from agent by saturation: the operator's actions sit at ±1, which a "
+                               "tanh policy only reaches as its mean diverges; clip every action D sees to ±0.95.",
+                               dict(disc_action_clip=0.05)),
+    "d_regularised": Variant("An over-confident D gives a saturated, uninformative imitation gradient; "
+                             "label smoothing 0.1 and a gradient penalty (λ = 10, as DAC) keep D smooth.",
+                             dict(disc_label_smoothing=0.1, disc_grad_penalty=10.0)),
+    "alpha_cap": Variant("α runs away (3.6 at 10,000 steps) because the imitation term holds the entropy below "
+                         "its target; bounding α ≤ 0.2 keeps the soft Q near the reward's scale.",
+                         dict(log_alpha_max=_ALPHA_CAP)),
+    "human_share": Variant("Human data is ~5 % of a SAC batch; RLPD's symmetric sampling (50 % from R_E) makes "
+                           "the critic learn the operator's actions' values.", dict(human_share=0.5)),
+    "combo": Variant("All four fixes together: D every 100 env steps × 10, D sees actions within ±0.95, "
+                     "α ≤ 0.2, 50 % of each SAC batch from R_E.",
+                     dict(_SCHEDULE, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP, human_share=0.5)),
+    "combo_no_share": Variant("The combination without the batch share: is the share what helps, or D and α?",
+                              dict(_SCHEDULE, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP)),
+}
+
+#: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
+RETURN_THRESHOLD = 160.0
+
+
+def cell_key(variant: str, task: str, seed: int) -> str:
+    return f"{variant}-{task}-s{seed}"
+
+
+def cells(variants=None, tasks=("active_track",), seeds=SEEDS) -> list[dict]:
+    """Every (variant, task, seed) asked for, seed-major (seed 0 of every variant first)."""
+    variants = list(variants or VARIANTS)
+    unknown = [v for v in variants if v not in VARIANTS] + [t for t in tasks if t not in PROTOCOLS]
+    if unknown:
+        raise ValueError(f"unknown variant(s)/task(s) {unknown}; variants: {list(VARIANTS)}, tasks: {list(PROTOCOLS)}")
+    return [dict(variant=v, task=t, seed=int(s)) for s in seeds for t in tasks for v in variants]
+
+
+def train_config(cell: dict, runs: str = "runs"):
+    """The `proctor train` config of a cell."""
+    from proctor.train import TrainConfig
+
+    v, p = VARIANTS[cell["variant"]], PROTOCOLS[cell["task"]]
+    return TrainConfig(task=cell["task"], method=v.method, budget=p.budget, seed=cell["seed"], steps=p.steps,
+                       eval_every=p.eval_every, eval_episodes=p.eval_episodes, learner=dict(v.learner),
+                       run_dir=str(Path(runs) / "ablations" / cell_key(**cell)))
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_cell(cell: dict, runs: str, result_path: str, deadline: float | None, cfg=None) -> dict:
+    """Train one cell (resuming its checkpoint); on completion write its result JSON atomically."""
+    from proctor.train import run_training
+
+    cfg = cfg or train_config(cell, runs)
+    key = cell_key(**cell)
+    commit = git_commit()
+    out = run_training(cfg, log=lambda msg: print(f"[{key}]", msg, flush=True), deadline=deadline)
+    if out.get("complete"):
+        rows = out.pop("rows")
+        record = {"cell": cell, "variant": VARIANTS[cell["variant"]].__dict__ | {"learner": dict(cfg.learner)},
+                  "commit": commit, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        tmp = Path(result_path).with_suffix(".tmp")
+        tmp.write_text(json.dumps(record) + "\n")
+        os.replace(tmp, result_path)
+    return {"cell": key, "complete": bool(out.get("complete"))}
+
+
+def run_ablations(variants=None, tasks=("active_track",), seeds=SEEDS, jobs: int = 1, results: str = "results",
+                  runs: str = "runs", max_minutes: float | None = None, log=print) -> dict:
+    """Run every unfinished cell asked for (`jobs` at a time), then aggregate all finished cells."""
+    out_dir = Path(results) / "ablations"
+    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+    todo = [c for c in cells(variants, tasks, seeds) if not (out_dir / "cells" / f"{cell_key(**c)}.json").exists()]
+    deadline = time.time() + 60 * max_minutes if max_minutes else None
+    log(f"[ablations] {len(todo)} cell(s) to run, {jobs} at a time -> {out_dir}")
+    finished = 0
+    if todo:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx) as pool:
+            futures = [pool.submit(run_cell, c, runs, str(out_dir / "cells" / f"{cell_key(**c)}.json"), deadline)
+                       for c in todo]
+            for f in as_completed(futures):
+                status = f.result()
+                finished += status["complete"]
+                log(f"[ablations] {status['cell']}: {'done' if status['complete'] else 'paused (resumable)'}")
+    return {"ran": len(todo), "finished_now": finished, **aggregate(results)}
+
+
+# --- aggregation ---
+
+
+def load_cells(out_dir: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
+
+
+def steps_to_return(rows: list[dict], threshold: float = RETURN_THRESHOLD) -> float:
+    """Env steps of the first evaluation with return ≥ threshold (NaN if never)."""
+    return next((float(r["env_steps"]) for r in rows if r["return_mean"] >= threshold), math.nan)
+
+
+def cell_figures(record: dict) -> dict[str, float]:
+    """The table's numbers for one finished cell (learner metrics from its last evaluation row)."""
+    s, rows = record["summary"], record["rows"]
+    last = rows[-1] if rows else {}
+    return {
+        "final_return": float(s["final_return"]),
+        "steps_to_160": steps_to_return(rows),
+        "camera_losses_after_half": float(s["camera_losses_after_half"]),
+        "best_success_rate": float(s["best_success_rate"]),
+        "alpha": float(last.get("alpha", math.nan)),
+        "entropy": float(last.get("policy/entropy", math.nan)),
+        "q_mean": float(last.get("q/mean", math.nan)),
+        "disc_accuracy": float(last.get("disc/accuracy", math.nan)),
+    }
+
+
+def mean_std(values) -> tuple[float, float, int]:
+    """(mean, std, n) over the finite values; NaN mean when none is finite."""
+    v = np.array([x for x in values if not math.isnan(x)], dtype=float)
+    return (float(v.mean()), float(v.std()), len(v)) if len(v) else (math.nan, math.nan, 0)
+
+
+def fmt(values, digits: int = 1) -> str:
+    m, s, n = mean_std(values)
+    if n == 0:
+        return "never" if values else "–"
+    never = len(values) - n
+    return f"{m:.{digits}f} ± {s:.{digits}f}" + (f" ({never} never)" if never else "")
+
+
+def group_figures(records: list[dict]) -> dict[tuple[str, str], dict[str, list[float]]]:
+    """(variant, task) -> figure name -> per-seed values."""
+    out: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for r in records:
+        key = (r["cell"]["variant"], r["cell"]["task"])
+        for name, value in cell_figures(r).items():
+            out.setdefault(key, {}).setdefault(name, []).append(value)
+        out[key].setdefault("seeds", []).append(r["cell"]["seed"])
+    return out
+
+
+def outcome(variant: str, task: str, groups: dict) -> str:
+    """One sentence comparing a variant with `paper` and `ia_sac` on the task, from the numbers."""
+    g = groups[(variant, task)]
+    key = "final_return" if task == "active_track" else "best_success_rate"
+    mine = mean_std(g[key])[0]
+    parts = []
+    for ref in ("paper", "ia_sac"):
+        if ref == variant or (ref, task) not in groups:
+            continue
+        theirs = mean_std(groups[(ref, task)][key])[0]
+        parts.append(f"{'+' if mine >= theirs else ''}{mine - theirs:.1f} vs {ref} ({theirs:.1f})"
+                     if task == "active_track" else f"{mine - theirs:+.2f} vs {ref} ({theirs:.2f})")
+    what = "final return" if task == "active_track" else "best success rate"
+    sentence = f"{what} {mine:.1f}" if task == "active_track" else f"{what} {mine:.2f}"
+    if parts:
+        sentence += ": " + ", ".join(parts)
+    if task == "active_track":
+        losses = mean_std(g["camera_losses_after_half"])[0]
+        sentence += f"; camera losses after 5,000 steps {losses:.1f} per run"
+        if ("ia_sac", task) in groups and variant != "ia_sac":
+            beats = (mine >= mean_std(groups[("ia_sac", task)][key])[0] and losses == 0
+                     and _speed(g) <= _speed(groups[("ia_sac", task)]))
+            sentence += "; meets the goal (≥ IA-SAC in return and speed, no losses)" if beats else "; does not meet the goal"
+    n = len(g["seeds"])
+    return sentence + (f" (n = {n} seed{'s' if n > 1 else ''}{', one seed: a probe, not a result' if n == 1 else ''})")
+
+
+def _speed(g: dict) -> float:
+    """Mean steps to 160 with 'never' counted as the run length (so a never-run is slowest)."""
+    return float(np.mean([PROTOCOLS['active_track'].steps if math.isnan(x) else x for x in g["steps_to_160"]]))
+
+
+def table(records: list[dict], task: str) -> list[str]:
+    groups = group_figures(records)
+    head = ("| variant | seeds | final return | steps to return ≥ 160 | camera losses after half | final α | "
+            "final entropy | final mean Q | final D accuracy |" if task == "active_track" else
+            "| variant | seeds | best success rate | final return | final α | final entropy | final mean Q | "
+            "final D accuracy |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for v in VARIANTS:
+        g = groups.get((v, task))
+        if not g:
+            continue
+        seeds = ",".join(str(s) for s in sorted(g["seeds"]))
+        common = f"{fmt(g['alpha'], 2)} | {fmt(g['entropy'], 2)} | {fmt(g['q_mean'], 1)} | {fmt(g['disc_accuracy'], 2)} |"
+        if task == "active_track":
+            lines.append(f"| {v} | {seeds} | {fmt(g['final_return'])} | {fmt(g['steps_to_160'], 0)} | "
+                         f"{fmt(g['camera_losses_after_half'])} | {common}")
+        else:
+            lines.append(f"| {v} | {seeds} | {fmt(g['best_success_rate'], 2)} | {fmt(g['final_return'])} | {common}")
+    return lines
+
+
+def aggregate(results: str = "results") -> dict:
+    """README.md (hypotheses, tables, outcomes) and PNGs from every finished cell."""
+    out_dir = Path(results) / "ablations"
+    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+    records = load_cells(out_dir)
+    groups = group_figures(records)
+    lines = [f"# GAIL-SAC ablations (issue 11): {len(records)} cell(s) finished", "",
+             "Generated by `proctor experiment ablations` (proctor/ablations.py) from `cells/*.json`; every number "
+             "is measured in those cells (each names the git commit it ran at). Mean ± std over seeds; α, entropy, "
+             "mean Q and D accuracy are the learner's metrics at the last evaluation.", "",
+             "Protocols: " + "; ".join(f"{t}: {p.steps} env steps, budget {p.budget}, evaluation every "
+                                       f"{p.eval_every} over {p.eval_episodes} episodes" for t, p in PROTOCOLS.items()),
+             "", "## Variants and hypotheses", ""]
+    for name, v in VARIANTS.items():
+        knobs = ", ".join(f"{k}={val:.4g}" if isinstance(val, float) else f"{k}={val}" for k, val in v.learner.items())
+        lines.append(f"- **{name}** ({v.method}{'; ' + knobs if knobs else ''}): {v.hypothesis}")
+    for task in TASKS:
+        if not any(t == task for _, t in groups):
+            lines += ["", f"## {task}", "", "No finished cells yet."]
+            continue
+        lines += ["", f"## {task}", ""] + table(records, task) + ["", "Outcomes:", ""]
+        for v in VARIANTS:
+            if (v, task) in groups:
+                lines.append(f"- **{v}**: {outcome(v, task, groups)}")
+        not_run = [v for v in VARIANTS if (v, task) not in groups]
+        if not_run:
+            lines += ["", "Not run yet on this task: " + ", ".join(not_run) + "."]
+        plot_curves(records, task, out_dir / f"curves_{task}.png")
+        plot_learner_metrics(records, task, out_dir / f"learner_{task}.png")
+        lines += ["", f"![learning curves](curves_{task}.png)", "", f"![learner metrics](learner_{task}.png)"]
+    notes = out_dir / "notes.md"
+    if notes.exists():
+        lines += ["", "## Analysis", "", f"See [notes.md](notes.md) (written by hand from the tables above)."]
+    (out_dir / "README.md").write_text("\n".join(lines) + "\n")
+    return {"cells_finished": len(records), "readme": str(out_dir / "README.md")}
+
+
+def _series(records: list[dict], task: str, key: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    out: dict[str, list] = {}
+    for r in records:
+        if r["cell"]["task"] != task:
+            continue
+        rows = [row for row in r["rows"] if key in row]
+        if rows:
+            out.setdefault(r["cell"]["variant"], []).append(
+                (np.array([row["env_steps"] for row in rows], float), np.array([row[key] for row in rows], float)))
+    return out
+
+
+def _plot_mean_std(ax, series, log: bool = False) -> None:
+    for variant, runs in series.items():
+        n = min(len(x) for x, _ in runs)
+        x, Y = runs[0][0][:n], np.stack([y[:n] for _, y in runs])
+        mean, std = Y.mean(0), Y.std(0)
+        line, = ax.plot(x, mean, label=f"{variant} (n={len(runs)})", lw=1.2)
+        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+    if log:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+
+
+def plot_curves(records: list[dict], task: str, path: Path) -> None:
+    """Evaluation return (ActiveTrack) or success rate (GauzeRetrieve), mean ± std per variant."""
+    from common.plots import _pyplot
+
+    plt = _pyplot()
+    key = "return_mean" if task == "active_track" else "success_rate"
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    _plot_mean_std(ax, _series(records, task, key))
+    ax.set(xlabel="env steps", ylabel=key.replace("_", " "), title=f"GAIL-SAC ablations: {task}")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_learner_metrics(records: list[dict], task: str, path: Path) -> None:
+    """α (log scale), policy entropy, mean Q and D accuracy over env steps, per variant."""
+    from common.plots import _pyplot
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), dpi=110)
+    for ax, (key, log) in zip(axes.flat, (("alpha", True), ("policy/entropy", False), ("q/mean", False),
+                                          ("disc/accuracy", False))):
+        _plot_mean_std(ax, _series(records, task, key), log)
+        ax.set(xlabel="env steps", title=key)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def add_arguments(parser) -> None:
+    """Flags of `proctor experiment ablations` (the cli's experiment parser shares --jobs etc.)."""
+    parser.add_argument("--variants", help=f"comma-separated, default all: {','.join(VARIANTS)}")
+    parser.add_argument("--tasks", default="active_track", help="comma-separated: active_track,gauze_retrieve")
+    parser.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
+
+
+def main(args) -> int:
+    """Entry point from `proctor experiment ablations` (proctor/cli.py)."""
+    if args.aggregate_only:
+        result = aggregate(args.results)
+    else:
+        variants = args.variants.split(",") if args.variants else None
+        tasks = tuple(args.tasks.split(","))
+        seeds = tuple(int(s) for s in args.seeds.split(","))
+        result = run_ablations(variants, tasks, seeds, jobs=args.jobs or 1, results=args.results, runs=args.runs,
+                               max_minutes=args.max_minutes)
+    print(json.dumps(result))
+    return 0

@@ -1,0 +1,87 @@
+"""`proctor experiment ablations`: variants, cells, a real short cell end to end, aggregation."""
+import dataclasses
+import json
+import math
+
+import pytest
+
+from common.learner import LearnerConfig
+from proctor.ablations import (PROTOCOLS, VARIANTS, aggregate, cell_key, cells, outcome, group_figures, run_ablations,
+                               run_cell, steps_to_return, train_config)
+
+
+def test_paper_variant_is_gail_sac_as_written():
+    paper = train_config(dict(variant="paper", task="active_track", seed=0))
+    assert (paper.method, paper.learner, paper.steps, paper.budget) == ("gail_sac", {}, 10_000, 500)
+    assert LearnerConfig(method=paper.method) == LearnerConfig()  # ω = 4, D before every update
+
+
+def test_every_variant_is_a_valid_learner_config_with_a_hypothesis():
+    for name, v in VARIANTS.items():
+        LearnerConfig(method=v.method, **v.learner)
+        assert len(v.hypothesis) > 20, name
+
+
+def test_cells_seed_major_and_unknown_names_rejected():
+    c = cells(["paper", "combo"], ("active_track",), (0, 1))
+    assert [cell_key(**x) for x in c] == ["paper-active_track-s0", "combo-active_track-s0",
+                                         "paper-active_track-s1", "combo-active_track-s1"]
+    with pytest.raises(ValueError, match="nope"):
+        cells(["nope"])
+    with pytest.raises(ValueError, match="pong"):
+        cells(["paper"], ("pong",))
+    assert train_config(dict(variant="paper", task="gauze_retrieve", seed=2)).budget == PROTOCOLS["gauze_retrieve"].budget
+
+
+def test_a_real_short_cell_writes_its_result_and_is_not_run_again(tmp_path):
+    """One real `proctor train` run (short, small nets) of the combo variant, then aggregation."""
+    cell = dict(variant="combo", task="active_track", seed=0)
+    full = train_config(cell, runs=str(tmp_path / "runs"))
+    cfg = dataclasses.replace(full, steps=300, eval_every=150, eval_episodes=1, eval_episode_steps=40,
+                              learning_starts=100,
+                              learner={**full.learner, "hidden": (32, 32), "batch_size": 32, "disc_min_human": 1})
+    out_dir = tmp_path / "results" / "ablations" / "cells"
+    out_dir.mkdir(parents=True)
+    status = run_cell(cell, str(tmp_path / "runs"), str(out_dir / "combo-active_track-s0.json"), None, cfg=cfg)
+    assert status == {"cell": "combo-active_track-s0", "complete": True}
+    record = json.loads((out_dir / "combo-active_track-s0.json").read_text())
+    assert len(record["commit"]) == 40 and record["variant"]["learner"]["human_share"] == 0.5
+    assert [r["env_steps"] for r in record["rows"]] == [150, 300]
+    last = record["rows"][-1]
+    assert last["alpha"] <= 0.2 + 1e-6  # the variant's α cap is in effect in the real run
+    assert 0 < last["disc_updates"] < last["updates"]  # D on its env-step schedule, not every update
+    # finished cells are not run again; aggregation writes the README and the plots
+    result = run_ablations(["combo"], ("active_track",), (0,), results=str(tmp_path / "results"),
+                           runs=str(tmp_path / "runs"), log=lambda m: None)
+    assert result["ran"] == 0 and result["cells_finished"] == 1
+    readme = (tmp_path / "results" / "ablations" / "README.md").read_text()
+    assert "| combo | 0 |" in readme and VARIANTS["combo"].hypothesis in readme
+    assert (tmp_path / "results" / "ablations" / "curves_active_track.png").stat().st_size > 1000
+    assert (tmp_path / "results" / "ablations" / "learner_active_track.png").stat().st_size > 1000
+
+
+def record(variant, seed, returns, losses=0):
+    rows = [dict(env_steps=100 * (i + 1), return_mean=r, success_rate=0.0, alpha=0.1, camera_losses=0)
+            for i, r in enumerate(returns)]
+    return {"cell": dict(variant=variant, task="active_track", seed=seed), "rows": rows,
+            "summary": dict(final_return=returns[-1], camera_losses_after_half=losses, best_success_rate=0.0)}
+
+
+def test_steps_to_return_and_outcome_from_the_numbers(tmp_path):
+    assert steps_to_return([dict(env_steps=100, return_mean=150), dict(env_steps=200, return_mean=161)]) == 200
+    assert math.isnan(steps_to_return([dict(env_steps=100, return_mean=150)]))
+    records = [record("paper", 0, [100, 150]), record("paper", 1, [100, 170], losses=2),
+               record("ia_sac", 0, [170, 180]), record("combo", 0, [165, 190])]
+    groups = group_figures(records)
+    text = outcome("combo", "active_track", groups)
+    assert text.startswith("final return 190.0: +30.0 vs paper (160.0), +10.0 vs ia_sac (180.0)")
+    assert "meets the goal" in text and "one seed" in text
+    assert "does not meet the goal" in outcome("paper", "active_track", groups)
+    cells_dir = tmp_path / "ablations" / "cells"
+    cells_dir.mkdir(parents=True)
+    for r in records:
+        (cells_dir / f"{cell_key(**r['cell'])}.json").write_text(json.dumps(r))
+    aggregate(str(tmp_path))
+    readme = (tmp_path / "ablations" / "README.md").read_text()
+    assert "| paper | 0,1 | 160.0 ± 10.0 | 200 ± 0 (1 never) | 1.0 ± 1.0 |" in readme
+    assert "Not run yet on this task:" in readme and "gauze_retrieve" in readme
