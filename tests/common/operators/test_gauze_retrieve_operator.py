@@ -92,3 +92,62 @@ def test_policy_is_open_far_from_the_gauze(jaw):
     obs[13:16] = obs[7:10] - obs[0:3]
     a = op.policy(obs)
     assert a[2] > 0 and a[0] == 1.0 and a[1] < 0  # open, move toward the hover point
+
+
+def far_high_starts(n, limit=300):
+    """Seeds whose start is far from the gauze (> 4.5 cm along x) and high (> 5.5 cm, SurRoL's upper z)."""
+    env = GauzeRetrieveEnv()
+    seeds = []
+    for s in range(limit):
+        obs, _ = env.reset(seed=s)
+        if abs(obs[13]) > 4.5 and obs[2] > 5.5:
+            seeds.append(s)
+        if len(seeds) == n:
+            break
+    env.close()
+    assert len(seeds) == n, seeds
+    return seeds
+
+
+def test_operator_lifts_to_the_4_5_cm_goal_from_the_far_high_starts():
+    from common.envs.gauze_retrieve import LIFT_HEIGHT
+
+    env = GauzeRetrieveEnv()
+    op = GauzeRetrieveOperator()
+    for seed in far_high_starts(5):
+        obs, _ = env.reset(seed=seed)
+        op.reset()
+        for t in range(env.episode_steps):
+            obs, r, term, trunc, info = env.step(op.act(obs))
+            if term or trunc:
+                break
+        assert term and info["is_success"] and info["gauze_height"] >= LIFT_HEIGHT, seed
+        assert t + 1 <= 30, (seed, t + 1)
+    env.close()
+
+
+def test_operator_still_succeeds_when_the_task_trigger_hands_over():
+    """The task's one trigger asks for help after `patience` agent steps; the operator then has the
+    rest of the episode, from wherever the agent left the tool (here: random actions)."""
+    from common.tasks import task_spec
+
+    trigger = task_spec("gauze_retrieve").make_trigger()
+    env = GauzeRetrieveEnv()
+    op = GauzeRetrieveOperator()
+    rng = np.random.default_rng(0)
+    successes = 0
+    for seed in far_high_starts(10):
+        obs, _ = env.reset(seed=seed)
+        op.reset()
+        t = 0
+        while not trigger.needs_help(obs, t):
+            obs, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+            t += 1
+            assert not (term or trunc)
+        for _ in range(env.episode_steps - t):
+            obs, r, term, trunc, info = env.step(op.act(obs))
+            if term or trunc:
+                break
+        successes += bool(term and info["is_success"])
+    env.close()
+    assert successes >= 9, successes
