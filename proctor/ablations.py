@@ -66,6 +66,9 @@ VARIANTS: dict[str, Variant] = {
     "d_schedule": Variant("D is trained too often and becomes perfect (accuracy 1.00); Algorithm 1's "
                           "'train discriminator now' every 100 env steps, 10 steps each (1/10 of paper's D steps).",
                           dict(_SCHEDULE)),
+    "d_early": Variant("GAIL-SAC is slow to 160 because D (and so the imitation term) waits for R_E to hold a "
+                       "batch (256 human steps, ~1,500-2,000 env steps) while IA-SAC's BC acts from the first human "
+                       "step; D from 32 human transitions.", dict(disc_min_human=32)),
     "d_open_interval": Variant("D tells human from agent by saturation: the operator's actions sit at ±1, which a "
                                "tanh policy only reaches as its mean diverges; clip every action D sees to ±0.95.",
                                dict(disc_action_clip=0.05)),
@@ -77,11 +80,12 @@ VARIANTS: dict[str, Variant] = {
                          dict(log_alpha_max=_ALPHA_CAP)),
     "human_share": Variant("Human data is ~5 % of a SAC batch; RLPD's symmetric sampling (50 % from R_E) makes "
                            "the critic learn the operator's actions' values.", dict(human_share=0.5)),
-    "combo": Variant("All four fixes together: D every 100 env steps × 10, D sees actions within ±0.95, "
-                     "α ≤ 0.2, 50 % of each SAC batch from R_E.",
-                     dict(_SCHEDULE, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP, human_share=0.5)),
+    "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
+                     "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
+                     dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,
+                          human_share=0.5)),
     "combo_no_share": Variant("The combination without the batch share: is the share what helps, or D and α?",
-                              dict(_SCHEDULE, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP)),
+                              dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP)),
 }
 
 #: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
