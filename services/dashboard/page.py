@@ -81,7 +81,7 @@ kbd { border: 1px solid #9ca3af; border-radius: 3px; padding: 0 .3em; font-size:
 <div id="latest-metrics">latest: policy v<span id="metric-version">–</span>, env steps <span id="metric-env">–</span>,
  return <b id="metric-return">–</b> ± <span id="metric-std">–</span>, camera losses <span id="metric-lost">–</span>,
  success <span id="metric-success">–</span>; <span id="metric-count">0</span> evaluations;
- latency <span id="metric-latency">–</span></div></section>
+ evaluated <span id="metric-latency">–</span> before it arrived here</div></section>
 <section><h2>Intervention budget spent</h2><canvas id="budget" width="560" height="220"></canvas>
 <div>used <b id="budget-used">–</b> of <span id="budget-total">–</span> steps; total env steps
  <span id="budget-env">–</span>; allowance <span id="budget-allowance">–</span></div></section>

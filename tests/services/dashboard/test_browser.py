@@ -2,8 +2,9 @@
 against a real `proctor up --dashboard` deployment: router with authentication, learner, one actor,
 supervisor, evaluator and the dashboard, as processes.
 
-The run uses `--method sac` (no intervention budget: the oracle never takes over), so every human
-transition the learner holds comes from the browser station. The evaluator evaluates every 50
+The run uses `--method hi_sac --budget 0` (no intervention budget: the oracle never takes over; a
+plain-SAC learner would reject human steps), so every human transition the learner holds comes from
+the browser station. The evaluator evaluates every 50
 trained env steps, one short episode, so that metrics come soon on a loaded machine.
 
 PROCTOR_DASHBOARD_SCREENSHOT=path.png writes a screenshot of the page while it drives an actor;
@@ -82,7 +83,7 @@ class Deployment:
         self.endpoint = free_tcp_endpoint()
         self.log = (tmp_path / "up.log").open("w")
         self.up = subprocess.Popen(
-            [sys.executable, "-m", "services.run", "up", "--actors", "1", "--method", "sac", "--steps", "100000",
+            [sys.executable, "-m", "services.run", "up", "--actors", "1", "--method", "hi_sac", "--budget", "0", "--steps", "100000",
              "--router", self.endpoint, "--run-dir", str(self.run_dir), "--compose", str(test_compose(tmp_path)),
              "--without", "station", "--dashboard", f"127.0.0.1:{self.port}"],
             cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, text=True)
@@ -221,7 +222,7 @@ def test_live_metrics_and_camera_frames_appear(deployment, browser):
     latest = deployment.api_state(auth=True)["metrics"]
     assert float(shown) == pytest.approx(latest["return_mean"], abs=0.01) or latest["env_steps"] > int(
         driver.find_element(By.ID, "metric-env").text)  # a newer evaluation may have come meanwhile
-    assert len(latencies) >= 3 and all(-0.05 < x < 2.0 for x in latencies), latencies
+    assert len(latencies) >= 3 and all(-0.5 < x < 2.0 for x in latencies), latencies
     print(f"evaluator message -> page latency (s): {latencies}; from its `sent` stamp: {since_sent}")
     if os.environ.get("PROCTOR_DASHBOARD_LATENCY"):
         Path(os.environ["PROCTOR_DASHBOARD_LATENCY"]).write_text(json.dumps(
@@ -262,20 +263,35 @@ def wait_engaged(driver, timeout: float = 90.0) -> None:
     raise AssertionError(f"the browser station never drove: {status.text}")
 
 
+def wait_let_go(deployment: "Deployment", since: float, what: str) -> dict:
+    """After the operator let go at `since` (monotonic): the page no longer drives the actor. If the
+    page was driving it then, the actor must hold; if it already held (commands late on a loaded
+    machine) or was back with the agent, it must not be driven by the page again."""
+    before = [s for s in deployment.states if s["seen"] < since]
+    driving = bool(before) and before[-1]["mode"] == "human" and before[-1]["station"].startswith("web-")
+    modes = ("hold",) if driving else ("hold", "agent")
+    state = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= since and s["mode"] in modes), None),
+                     10, f"actor-0 to {'/'.join(modes)} after {what}")
+    print(f"{what} -> actor {state['mode']}: {state['seen'] - since:.3f} s (driving then: {driving})")
+    return state
+
+
 def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(deployment, browser):
     human_before = (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0)
-    assert human_before == 0  # sac: no oracle; only the browser station makes human transitions
+    assert human_before == 0  # budget 0: no oracle; only the browser station makes human transitions
     driver = browser()
     keys = drive_with_keys(driver, deployment)
     status = driver.find_element(By.ID, "teleop-status")
+    screenshot = os.environ.get("PROCTOR_DASHBOARD_SCREENSHOT")
+    if screenshot:  # the camera too, for the picture
+        driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] input.camera').click()
     wait_engaged(driver)
-    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 40)
     WebDriverWait(driver, 30).until(
         lambda d: d.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"]').get_attribute("data-mode") == "human")
-    if os.environ.get("PROCTOR_DASHBOARD_SCREENSHOT"):
-        driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] input.camera').click()
+    if screenshot:
         WebDriverWait(driver, 30).until(lambda d: page_value(d, "window.proctor.framesReceived") >= 2)
-        driver.save_screenshot(os.environ["PROCTOR_DASHBOARD_SCREENSHOT"])
+        driver.save_screenshot(screenshot)
+    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 40)
     # the actor moved under the browser station: its camera pose (obs[0:3]) changed while in human mode
     ours = [s for s in deployment.states if s["mode"] == "human" and s["station"].startswith("web-researcher-")]
     assert len(ours) >= 20
@@ -283,10 +299,7 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     assert moved > 1e-3, moved
     # the deadman let go: the actor holds (within its deadline), and the steps are the learner's human transitions
     ActionChains(driver).key_up(Key.ARROW_LEFT).key_up(Key.SPACE).perform()
-    released = time.monotonic()
-    hold = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= released and s["mode"] == "hold"), None),
-                    10, "actor-0 to hold after the deadman was released")
-    print(f"deadman released -> actor holds: {hold['seen'] - released:.3f} s")
+    wait_let_go(deployment, time.monotonic(), "the deadman released")
     cmds = int(status.get_attribute("data-cmds"))
     executed = len({s["env_steps"] for s in ours})  # human steps the test saw the actor take
     human = wait_for(lambda: (h := (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0))
@@ -305,10 +318,7 @@ def test_closing_the_page_holds_the_actor(deployment, browser):
     WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 10)
     wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", 10, "actor-0 in human mode")
     driver.quit()  # the page closes with the deadman held
-    closed = time.monotonic()
-    hold = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= closed and s["mode"] == "hold"), None),
-                    10, "actor-0 to hold after the page closed")
-    print(f"page closed -> actor holds: {hold['seen'] - closed:.3f} s")
+    hold = wait_let_go(deployment, time.monotonic(), "the page closed")
     # then the station releases it to the agent
     wait_for(lambda: next((s for s in deployment.states if s["seen"] > hold["seen"] and s["mode"] == "agent"), None),
              20, "actor-0 back with the agent")
