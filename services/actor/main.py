@@ -73,6 +73,9 @@ WATCHDOG_RT_PRIORITY = 10
 WATCHDOG_NICE = -10
 #: seconds the watchdog thread waits, at a due deadline, for the main loop to handle a queued input
 WATCHDOG_DEFER = 0.001
+#: the interpreter's GIL switch interval while the watchdog thread runs (Python's default, 5 ms, is
+#: how long a woken thread may wait for a busy one to hand the GIL over)
+WATCHDOG_SWITCH_INTERVAL = 0.001
 
 
 @dataclass
@@ -241,6 +244,7 @@ class ActorService:
             fetcher.start()
             watchdog = None
             if self.watchdog_thread:
+                sys.setswitchinterval(min(sys.getswitchinterval(), WATCHDOG_SWITCH_INTERVAL))
                 watchdog = threading.Thread(target=self._watchdog, args=(core, pubs["state"]), name=f"{me}-watchdog",
                                             daemon=True)
                 watchdog.start()
