@@ -300,7 +300,7 @@ def aggregate(results: str = "results") -> dict:
         lines += ["", f"![learning curves](curves_{task}.png)", "", f"![learner metrics](learner_{task}.png)"]
     notes = out_dir / "notes.md"
     if notes.exists():
-        lines += ["", "## Analysis", "", f"See [notes.md](notes.md) (written by hand from the tables above)."]
+        lines += ["", "## Analysis", "", f"See [notes.md](notes.md): why the paper form trails IA-SAC, read by hand from the learner metrics of the reference runs."]
     (out_dir / "README.md").write_text("\n".join(lines) + "\n")
     return {"cells_finished": len(records), "readme": str(out_dir / "README.md")}
 
