@@ -16,7 +16,7 @@ import json
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,13 +62,26 @@ def cell_key(c: dict) -> str:
     return f"{c['method']}-b{c['budget']}-s{c['seed']}"
 
 
-def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None) -> dict:
-    """Train one cell (resuming if it has a checkpoint); on completion write its result JSON."""
+def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None, echo: bool = True) -> dict:
+    """Train one cell (resuming if it has a checkpoint); on completion write its result JSON. Its
+    log lines go to `<run_dir>/train.log`, and to stdout with `echo`."""
     from proctor.train import TrainConfig, run_training
 
     cfg = TrainConfig(**cell, run_dir=run_dir)
     prefix = f"[{cell_key(cell)}]"
-    out = run_training(cfg, log=lambda msg: print(prefix, msg, flush=True), deadline=deadline)
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    log_file = (Path(run_dir) / "train.log").open("a")
+
+    def log(msg: str) -> None:
+        log_file.write(f"{prefix} {msg}\n")
+        log_file.flush()
+        if echo:
+            print(prefix, msg, flush=True)
+
+    try:
+        out = run_training(cfg, log=log, deadline=deadline)
+    finally:
+        log_file.close()
     if out.get("complete"):
         rows = out.pop("rows")
         record = {"cell": cell, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
@@ -80,14 +93,26 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None)
 
 def run_experiment(name: str, profile_name: str = "full", results: str = "results", runs: str = "runs",
                    jobs: int | None = None, max_minutes: float | None = None, only: str | None = None,
-                   log=print) -> dict:
-    """Run every unfinished cell of the experiment (in parallel processes), then aggregate."""
+                   log=print, cell_index: int | None = None, stream=None) -> dict:
+    """Run every unfinished cell of the experiment (in parallel processes), then aggregate.
+
+    cell_index: run only that cell of the grid (`cells(profile)` order; a Kubernetes indexed Job's
+    completion index) and do not aggregate (the other cells run beside it; aggregate afterwards).
+    Progress (cells done, env steps, ETA) goes to `stream` (stdout): a bar on a terminal, where the
+    cells' own lines then go only to their `train.log`, plain lines otherwise.
+    """
+    from proctor.progress import Progress
+
     profile = PROFILES[(name, profile_name)]
     out_dir = Path(results) / name / profile_name
     (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+    grid = cells(profile)
+    if cell_index is not None and not 0 <= cell_index < len(grid):
+        raise ValueError(f"--cell-index {cell_index} is outside the grid of {name} ({profile_name}): "
+                         f"0..{len(grid) - 1}")
     todo = []
-    for c in cells(profile):
-        if only and only not in cell_key(c):
+    for i, c in enumerate(grid):
+        if (only and only not in cell_key(c)) or (cell_index is not None and i != cell_index):
             continue
         result_path = out_dir / "cells" / f"{cell_key(c)}.json"
         if not result_path.exists():
@@ -97,15 +122,40 @@ def run_experiment(name: str, profile_name: str = "full", results: str = "result
     log(f"[experiment] {name} ({profile_name}): {len(todo)} cell(s) to run, {jobs} at a time -> {out_dir}")
     finished = 0
     if todo:
+        bar = Progress(sum(c["steps"] for c, _, _ in todo), "env steps", "experiment", stream=stream,
+                       initial=sum(cell_env_steps(rd) for _, rd, _ in todo))
+        bar.set_status(f"cells 0/{len(todo)}")
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = [pool.submit(run_cell, c, rd, rp, deadline) for c, rd, rp in todo]
-            for f in as_completed(futures):
-                status = f.result()
-                finished += status["complete"]
-                log(f"[experiment] {status['cell']}: {'done' if status['complete'] else 'paused (resumable)'}")
+        try:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                futures = {pool.submit(run_cell, c, rd, rp, deadline, not bar.terminal): (c, rd) for c, rd, rp in todo}
+                pending, settled = set(futures), {}
+                while pending:
+                    done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        status = f.result()
+                        finished += status["complete"]
+                        c, rd = futures[f]
+                        settled[f] = c["steps"] if status["complete"] else cell_env_steps(rd)
+                        bar.note(f"[experiment] {status['cell']}: {'done' if status['complete'] else 'paused (resumable)'}")
+                        bar.set_status(f"cells {len(settled)}/{len(todo)}")
+                    bar.update_to(sum(settled[f] if f in settled else cell_env_steps(futures[f][1])
+                                      for f in futures))
+        finally:
+            bar.close()
+    if cell_index is not None:
+        return {"experiment": name, "profile": profile_name, "ran": len(todo), "finished_now": finished,
+                "cell_index": cell_index, "cell": cell_key(grid[cell_index])}
     table = aggregate(name, profile_name, results)
     return {"experiment": name, "profile": profile_name, "ran": len(todo), "finished_now": finished, **table}
+
+
+def cell_env_steps(run_dir: str) -> int:
+    """Env steps a cell has reached, by its last evaluation row (0 before one)."""
+    from common.evaluation import read_metrics
+
+    rows = read_metrics(Path(run_dir) / "metrics.jsonl")
+    return int(rows[-1]["env_steps"]) if rows else 0
 
 
 #: What "learned the task" means for the speed column: ActiveTrack evaluation return (200-step

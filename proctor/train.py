@@ -115,8 +115,12 @@ def _comparable(d: dict) -> dict:
     return {k: v for k, v in d.items() if k != "run_dir"}
 
 
-def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None) -> dict:
+def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None,
+                 progress: bool = False) -> dict:
     """Run (or resume) one training run; returns the summary with the metrics rows.
+
+    progress: show the env steps done (proctor/progress.py: a bar on a terminal, plain lines
+    otherwise); `log` lines then go above the bar.
 
     stop_at: leave early, checkpointed, at the first checkpoint point at or after this env step
     (the summary then says `complete: False`); the same call later resumes from there.
@@ -152,6 +156,12 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
     log(f"[train] {cell_name(cfg)}: {'resumed at step ' + str(run.actor.env_steps) if state else 'started'} -> {run_dir}")
     next_checkpoint = (run.actor.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     t0, t_start = time.perf_counter(), run.actor.env_steps
+    bar = None
+    if progress:
+        from proctor.progress import Progress
+
+        bar = Progress(cfg.steps, "env steps", "train", initial=run.actor.env_steps)
+        log = bar.note
 
     def save() -> None:
         tmp = ckpt.with_suffix(".tmp")
@@ -172,9 +182,13 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
                     return {"cell": cell_name(cfg), "complete": False, "env_steps": run.actor.env_steps,
                             "rows": run.rows}
             row = run.act()
+            if bar is not None:
+                bar.update_to(run.actor.env_steps)
             if row is not None:
                 row["wall_s"] = time.perf_counter() - t0
                 log(_progress(row, cfg))
+                if bar is not None:
+                    bar.set_status(f"return {row['return_mean']:.1f}")
         run.finish()
         elapsed = time.perf_counter() - t0
         summary = summarise(run.rows, cfg)
@@ -191,6 +205,8 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         plot_learning_curve(run.rows, run_dir / "learning_curve.png", title=cell_name(cfg))
         return {**summary, "rows": run.rows}
     finally:
+        if bar is not None:
+            bar.close()
         run.close()
 
 
