@@ -114,7 +114,8 @@ INIT_X = (0.50 - SURROL_WS_CENTRE[0], 0.60 - SURROL_WS_CENTRE[0])
 INIT_Z = (0.710 - SURROL_TRAY_Z, 0.745 - SURROL_TRAY_Z)
 #: Gauze collision box half extents (real m; SurRoL 4 x 2 x 3 mm) and its placement noise (x, y):
 #: SurRoL's (rand - 0.5) * 0.1 scaled = U(-1, 1) cm along x; its equal y noise is out of the tool's
-#: plane (the jaws reach only +-2.5 mm across it), so y keeps a 0.5 mm jitter.
+#: plane (the open jaws span about 6 mm across it, so a 2 mm gauze more than about 2 mm off the
+#: plane cannot be grasped), so y keeps a 0.5 mm jitter.
 GAUZE_HALF_EXTENTS = (0.002, 0.001, 0.0015)
 GAUZE_NOISE = (0.01, 0.0005)
 GAUZE_MASS = 0.05
