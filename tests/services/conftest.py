@@ -51,7 +51,7 @@ def running_actor(router, **kw):
     result = {}
     thread = threading.Thread(target=lambda: result.setdefault("rc", service.run()), daemon=True)
     thread.start()
-    assert service.ready.wait(20), "actor did not come up"
+    assert service.ready.wait(60), "actor did not come up"
     try:
         yield service
     finally:

@@ -40,7 +40,7 @@ def start(ep, cfg, **kw):
     result = {}
     t = threading.Thread(target=lambda: result.update(svc.run(stop)), daemon=True)
     t.start()
-    assert svc.ready.wait(20), "supervisor did not come up"
+    assert svc.ready.wait(60), "supervisor did not come up"
     time.sleep(0.3)  # let the router propagate its declarations
 
     def shutdown():

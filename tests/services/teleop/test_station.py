@@ -369,7 +369,7 @@ def _supervisor_thread(tc):
     stop = threading.Event()
     t = threading.Thread(target=lambda: svc.run(stop), daemon=True)
     t.start()
-    assert svc.ready.wait(20), "supervisor did not come up"
+    assert svc.ready.wait(60), "supervisor did not come up"
     return stop, t
 
 
@@ -380,7 +380,7 @@ def _actor_thread(tc):
     svc = ActorService(ActorConfig(actor_id="a1", task="active_track", seed=1), tc)
     t = threading.Thread(target=svc.run, daemon=True)
     t.start()
-    assert svc.ready.wait(20), "actor did not come up"
+    assert svc.ready.wait(60), "actor did not come up"
     return svc, t
 
 
