@@ -725,6 +725,8 @@ class Learner:
         logs.setdefault("alpha", []).append(alpha)
         logs.setdefault("q/mean", []).append(q.mean())
         logs.setdefault("policy/entropy", []).append(-mean_logp)
+        # share of the policy's sampled action components within 0.01 of ±1 (tanh saturation)
+        logs.setdefault("policy/saturation", []).append((a_pi.abs() > 0.99).float().mean())
 
     # --- acting and parameters ---
 

@@ -145,6 +145,15 @@ def test_disc_action_clip_cuts_the_imitation_gradient_where_it_binds():
         torch.testing.assert_close(p.grad, q.grad)
 
 
+def test_saturation_metric_counts_actions_at_the_bounds():
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL))
+    learner.ingest(transitions(100, 0.3, seed=1))
+    assert learner.update(1)["policy/saturation"] < 0.5  # a fresh policy: actions spread over (-1, 1)
+    with torch.no_grad():
+        learner.actor.net.layers[-1].bias[..., :ACT] += 20.0
+    assert learner.update(1)["policy/saturation"] == 1.0
+
+
 def test_human_action_clip_stores_human_actions_inside_the_interval():
     learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, human_action_clip=0.02))
     batch = saturated_human(200)
