@@ -8,8 +8,10 @@ undisturbed first (unless `--no-baseline`), then under a seeded fault schedule:
   partition);
 - `--router-restarts R`: SIGKILL of the router, which `proctor up` restarts on the same endpoint.
 
-Faults are spread over the undisturbed run's wall time (or `--duration-hint`), one every
-`span / faults` seconds from a few seconds in, and go on until all are done or the run ends.
+Faults are spread over the first 60 % of the undisturbed run's wall time (or `--duration-hint`),
+one every `0.6 span / faults` seconds from a few seconds in, and go on until all are done or the
+run ends. A finished undisturbed run of the same settings in the run directory is reused
+(`undisturbed.json`), so a chaos round can be repeated against one baseline.
 Targets come from `<run-dir>/pids.json`, which `proctor up` keeps current across restarts.
 
 Afterwards it counts, for each run, from the services' own durable files:
@@ -40,6 +42,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MIN_GAP_SAME_S = 15.0
 #: seconds after the start before the first fault (the services are still importing torch)
 WARMUP_S = 8.0
+#: faults are spread over this share of the undisturbed run's wall time (a run can be faster than
+#: its baseline on a machine whose load changed, and faults left when the run ends are not delivered)
+SCHEDULE_SHARE = 0.6
 
 
 @dataclass
@@ -242,18 +247,33 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
     }
 
 
+def finished_undisturbed(cfg: ChaosConfig, base: Path) -> dict | None:
+    """The figures of a complete undisturbed run of the same run settings under `base`, if any."""
+    path = base / "undisturbed.json"
+    if not path.exists():
+        return None
+    saved = json.loads(path.read_text())
+    same = all(saved["config"].get(k) == getattr(cfg, k) for k in ("task", "method", "steps", "seed", "actors", "insecure"))
+    return saved["figures"] if same and saved["figures"].get("complete") and saved["figures"]["exit_code"] == 0 else None
+
+
 def run_chaos(cfg: ChaosConfig, log=print) -> dict:
     base = Path(cfg.run_dir or f"runs/chaos-{cfg.task}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     rng = random.Random(cfg.seed)
     undisturbed = None
     span = cfg.duration_hint
     if cfg.baseline:
-        log(f"[chaos] undisturbed run -> {base / 'undisturbed'}")
-        code, wall = run_under_faults(cfg, base / "undisturbed", [], rng, log)
-        undisturbed = run_figures(base / "undisturbed", code, wall)
-        span = span or wall
+        undisturbed = finished_undisturbed(cfg, base)
+        if undisturbed is None:
+            log(f"[chaos] undisturbed run -> {base / 'undisturbed'}")
+            code, wall = run_under_faults(cfg, base / "undisturbed", [], rng, log)
+            undisturbed = run_figures(base / "undisturbed", code, wall)
+            (base / "undisturbed.json").write_text(json.dumps({"config": asdict(cfg), "figures": undisturbed}) + "\n")
+        else:
+            log(f"[chaos] undisturbed run of this config already done: {base / 'undisturbed'}")
+        span = span or undisturbed["wall_s"]
     span = span or 240.0
-    faults = plan_faults(cfg, span, rng)
+    faults = plan_faults(cfg, SCHEDULE_SHARE * span, rng)
     log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults over {span:.0f} s")
     code, wall = run_under_faults(cfg, base / "chaos", faults, rng, log)
     report = run_figures(base / "chaos", code, wall)
