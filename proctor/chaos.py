@@ -274,7 +274,7 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
         span = span or undisturbed["wall_s"]
     span = span or 240.0
     faults = plan_faults(cfg, SCHEDULE_SHARE * span, rng)
-    log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults over {span:.0f} s")
+    log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults within {SCHEDULE_SHARE * span:.0f} s")
     code, wall = run_under_faults(cfg, base / "chaos", faults, rng, log)
     report = run_figures(base / "chaos", code, wall)
     report.update({
