@@ -120,6 +120,9 @@ class LearnerConfig:
     """lower bound of log α after each temperature step; None: unbounded"""
     log_alpha_max: float | None = None
     """upper bound of log α after each temperature step (bounds α's run-away); None: unbounded"""
+    gail_states: str = "all"
+    """states the GAIL term is averaged over: "all" is s ~ R (Eq. 12), "human" a separate R_E batch
+    (states the operator labelled; D has no human action to compare with on agent-only states)"""
     human_share: float | None = None
     """share of R_E transitions in each SAC batch (critic and actor), the rest from R_A (RLPD's
     symmetric sampling is 0.5); taken only while both hold data; None: uniform over R = R_A ∪ R_E"""
@@ -174,6 +177,8 @@ class LearnerConfig:
         lo, hi = self.log_alpha_min, self.log_alpha_max
         if lo is not None and hi is not None and not lo <= hi:
             problems.append(f"log_alpha_min {lo} must be <= log_alpha_max {hi}")
+        if self.gail_states not in ("all", "human"):
+            problems.append(f"gail_states must be 'all' or 'human', got {self.gail_states!r}")
         if self.human_share is not None and not 0.0 < self.human_share < 1.0:
             problems.append(f"human_share must be in (0, 1), got {self.human_share}")
         return problems
@@ -465,6 +470,11 @@ class Learner:
         if self.method == "ia_sac":
             self._run_bc = StackRunner(self.actor.net, B)
             self._g_bc = torch.zeros(1, B, 2 * A)  # the log-std half stays zero
+        if self.method == "gail_sac" and self.config.gail_states == "human":
+            self._run_bc = StackRunner(self.actor.net, B)  # actor on the R_E batch of the GAIL term
+            self._g_bc = torch.zeros(1, B, 2 * A)
+            self._eps_e = torch.empty(B, A)
+            self._xe = torch.empty(B, O + A)
         if self.method == "gail_sac":
             self._run_d = StackRunner(self.disc.net, 2 * B)  # D step on [R_E batch; R_A batch]
             self._run_d_pi = StackRunner(self.disc.net, B)  # imitation term on [s, ã]
@@ -617,6 +627,35 @@ class Learner:
             p.grad.copy_(g)
         return logits.detach(), penalty.detach()
 
+    @torch.no_grad()
+    def _gail_term_on_human_states(self, logs) -> None:
+        """−ω·mean log D(s, ã) over a fresh R_E batch, ã ~ π(·|s) reparameterised; its gradient is
+        added to the actor's (the entropy and Q terms stay on the SAC batch)."""
+        cfg, B, O, A = self.config, self.config.batch_size, self.obs_dim, self.act_dim
+        human = self._sample("human")
+        eps = self._eps_e.normal_(generator=self._gen)
+        a, _, std, raw = self._policy_forward(self._run_bc, human["obs"], eps)
+        x = self._xe
+        x[:, :O], x[:, O:] = human["obs"], a
+        inside = None
+        if cfg.disc_action_clip > 0:
+            bound = 1.0 - cfg.disc_action_clip
+            x[:, O:].clamp_(-bound, bound)
+            inside = (a.abs() <= bound).to(a.dtype)
+        logit = self._run_d_pi.forward(x)[0, :, 0]
+        loss_im = gail_imitation_loss(logit, cfg.omega)
+        g_l = torch.sigmoid(-logit).mul_(-cfg.omega / B).view(1, B, 1)
+        g_a = self._run_d_pi.backward(g_l, weight_grads=False, input_grad=True)[:, O:]
+        if inside is not None:
+            g_a = g_a * inside
+        du = g_a * (1.0 - a.square())  # through a = tanh(u), u = mean + σε (no log π term here)
+        g = self._g_bc[0]
+        g[:, :A] = du
+        g[:, A:] = du * std * eps * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
+        self._run_bc.backward(self._g_bc, accumulate=True)
+        logs.setdefault("loss/imitation", []).append(loss_im)
+        logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit).mean())
+
     def _sac_batch(self) -> dict[str, torch.Tensor]:
         """The critic/actor batch: uniform over R, or `human_share` of it from R_E (rows first)."""
         share = self.config.human_share
@@ -676,7 +715,7 @@ class Learner:
         loss_pi = (alpha * logp_pi - q_pi).mean()
         # dL/dQ_min = −1/B, routed to whichever twin is the minimum.
         g_a = self._run_q.input_grad_routed(which, -1.0 / B)[:, O:]
-        if self.method == "gail_sac" and self.disc_updates > 0:
+        if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "all":
             xd, inside = x, None
             if cfg.disc_action_clip > 0:  # D sees ã clipped too; no gradient where the clip binds
                 bound = 1.0 - cfg.disc_action_clip
@@ -698,6 +737,8 @@ class Learner:
         g[:, :A] = du
         g[:, A:] = (du * std * eps[0] - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
         self._run_pi.backward(self._g_pi, rows=slice(0, B))
+        if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "human":
+            self._gail_term_on_human_states(logs)
         if self.method == "ia_sac" and len(self.replay.human) > 0:
             human = self._sample("human")
             pi_e = torch.tanh(self._run_bc.forward(human["obs"])[0, :, :A])

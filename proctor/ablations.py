@@ -75,6 +75,9 @@ VARIANTS: dict[str, Variant] = {
     "d_regularised": Variant("An over-confident D gives a saturated, uninformative imitation gradient; "
                              "label smoothing 0.1 and a gradient penalty (λ = 10, as DAC) keep D smooth.",
                              dict(disc_label_smoothing=0.1, disc_grad_penalty=10.0)),
+    "gail_human_states": Variant("The GAIL term is large on agent-visited states, where no action is human to D (probe "
+                                 "in notes.md: D(s, ã) 0.93 on R_E states, 0.28 on R_A states, which are 90 % of R); "
+                                 "take it on an R_E batch instead of s ~ R.", dict(gail_states="human")),
     "alpha_cap": Variant("α runs away (3.6 at 10,000 steps) because the imitation term holds the entropy below "
                          "its target; bounding α ≤ 0.2 keeps the soft Q near the reward's scale.",
                          dict(log_alpha_max=_ALPHA_CAP)),

@@ -50,7 +50,8 @@ def test_each_knob_changes_gail_sac():
     """Every knob set away from its default changes the weights (none is silently ignored)."""
     knobs = [dict(disc_every_env_steps=50), dict(disc_action_clip=0.05), dict(human_action_clip=0.05),
              dict(disc_input_noise=0.1), dict(disc_grad_penalty=1.0), dict(disc_label_smoothing=0.1),
-             dict(fixed_alpha=0.2), dict(log_alpha_max=-0.01), dict(human_share=0.5)]
+             dict(fixed_alpha=0.2), dict(log_alpha_max=-0.01), dict(human_share=0.5),
+             dict(gail_states="human")]
     for k in knobs:
         assert digest(trained("gail_sac", **k)) != BEFORE_KNOBS["gail_sac"], k
 
@@ -225,6 +226,36 @@ def test_gradient_penalty_by_hand():
     assert gradient_penalty(g).item() == pytest.approx((16 + 1) / 2)
 
 
+# --- the states of the GAIL term ---
+
+
+def test_gail_term_on_human_states_matches_autograd():
+    """gail_states="human": the actor's gradient is SAC's on the R-batch plus the GAIL term's on a
+    separate R_E batch, as autograd computes them on the nn.Module networks."""
+    cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1}, gail_states="human")
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(120, 0.3, seed=5))
+    learner.update(3)
+    pre = Learner.from_state_dict(round_trip(learner.state_dict()))
+    pre._sample("human"), pre._sample("agent")  # the D step's draws
+    b = {k: v.clone() for k, v in pre._sample("all").items()}
+    eps = pre._eps.normal_(generator=pre._gen).clone()
+    h = {k: v.clone() for k, v in pre._sample("human").items()}
+    eps_e = pre._eps_e.normal_(generator=pre._gen).clone()
+    m = learner.update(1)
+    assert "loss/imitation" in m
+    alpha = pre.log_alpha.detach().exp()
+    a_pi, lp_pi, _ = pre.actor.sample(b["obs"], eps[0])
+    a_h, _, _ = pre.actor.sample(h["obs"], eps_e)
+    total = (alpha * lp_pi - learner.critic(b["obs"], a_pi).amin(0)).mean()
+    total = total - (pre.log_alpha * (lp_pi.detach() - ACT)).mean()
+    total = total - cfg.omega * torch.nn.functional.logsigmoid(learner.disc(h["obs"], a_h)).mean()
+    params = [*pre.actor.parameters(), pre.log_alpha]
+    for g, got in zip(torch.autograd.grad(total, params), [*(p.grad for p in learner.actor.parameters()),
+                                                            learner.log_alpha.grad]):
+        torch.testing.assert_close(got, g, rtol=1e-4, atol=1e-6)
+
+
 # --- entropy handling ---
 
 
@@ -304,6 +335,7 @@ def test_human_share_falls_back_to_uniform_without_human_data():
     (dict(fixed_alpha=0.0), "fixed_alpha"),
     (dict(log_alpha_min=1.0, log_alpha_max=0.0), "log_alpha_min"),
     (dict(human_share=1.0), "human_share"),
+    (dict(gail_states="agent"), "gail_states"),
 ])
 def test_bad_knobs_are_rejected_by_name(bad, word):
     with pytest.raises(ValueError, match=word):
