@@ -26,6 +26,11 @@ One gradient step (`update`) does, in this order:
   4. Polyak averaging of the target critics with rate τ.
 All batches are drawn uniformly with replacement. IA-SAC's BC batch is a separate R_E batch.
 
+The ablation knobs of issue 11 (LearnerConfig: disc_every_env_steps, disc_action_clip,
+human_action_clip, disc_input_noise, disc_grad_penalty, disc_label_smoothing, fixed_alpha,
+log_alpha_min/max, human_share, gail_states) all default to the form above: with their defaults an
+update is bit-identical to the code before they existed (tests/common/test_learner_variants.py).
+
 The gradients are not taken by autograd: `common.nets.StackRunner` runs each network's forward and
 backward as explicit matmuls into persistent buffers, and the few non-MLP derivatives (squashed
 Gaussian, min of the twins, losses) are written out below. On a small CPU this is what makes a step
