@@ -773,6 +773,7 @@ class Learner:
         logs.setdefault("policy/entropy", []).append(-mean_logp)
         # share of the policy's sampled action components within 0.01 of ±1 (tanh saturation)
         logs.setdefault("policy/saturation", []).append((a_pi.abs() > 0.99).float().mean())
+        logs.setdefault("policy/log_std", []).append(std.log().mean())  # pre-squash log σ, clamped
 
     # --- acting and parameters ---
 

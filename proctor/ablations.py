@@ -350,15 +350,15 @@ def plot_curves(records: list[dict], task: str, path: Path) -> None:
 
 
 def plot_learner_metrics(records: list[dict], task: str, path: Path) -> None:
-    """α (log scale), policy entropy, mean Q, D accuracy, imitation loss and action saturation over
-    env steps, per variant."""
+    """α (log scale), policy entropy, mean Q, D accuracy, imitation loss and the policy's mean
+    pre-squash log σ over env steps, per variant (saturation is in the table)."""
     from common.plots import _pyplot
 
     plt = _pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), dpi=110)
     for ax, (key, log) in zip(axes.flat, (("alpha", True), ("policy/entropy", False), ("q/mean", False),
                                           ("disc/accuracy", False), ("loss/imitation", False),
-                                          ("policy/saturation", False))):
+                                          ("policy/log_std", False))):
         _plot_mean_std(ax, _series(records, task, key), log)
         ax.set(xlabel="env steps", title=key)
     axes[0, 0].legend(fontsize=6)

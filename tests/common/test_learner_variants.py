@@ -155,6 +155,15 @@ def test_saturation_metric_counts_actions_at_the_bounds():
     assert learner.update(1)["policy/saturation"] == 1.0
 
 
+def test_log_std_metric_is_the_policy_s_mean_log_sigma():
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL))
+    learner.ingest(transitions(100, 0.3, seed=1))
+    with torch.no_grad():
+        learner.actor.net.layers[-1].weight[..., ACT:] = 0.0
+        learner.actor.net.layers[-1].bias[..., ACT:] = -1.5  # log σ = −1.5 on every state
+    assert learner.update(1)["policy/log_std"] == pytest.approx(-1.5)
+
+
 def test_human_action_clip_stores_human_actions_inside_the_interval():
     learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, human_action_clip=0.02))
     batch = saturated_human(200)
