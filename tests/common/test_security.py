@@ -7,6 +7,8 @@ declares or looks for liveliness tokens. Barriers instead of sleeps: a query or 
 that the router denies is answered at once (final, no replies), after everything the session sent
 before it on the same priority lane (data: puts and queries; control: declarations) was routed.
 """
+import time
+
 import pytest
 import zenoh
 
@@ -132,6 +134,12 @@ def test_puts_and_deletes_reach_the_router_only_where_the_role_may_put(deploymen
             s.delete(key, attachment=f"{user}|session".encode())
     for s in clients.values():
         data_barrier(s)
+    want = expected("put")  # as for subscribers below: the barrier may overtake the samples
+    deadline = time.monotonic() + 10.0
+    while not (want <= got["publisher"] and want <= got["session"]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for s in clients.values():
+        data_barrier(s)
     matching = {un for un, pub in publishers.items() if pub.matching_status.matching}
     for sub in subs:
         sub.undeclare()
@@ -152,7 +160,15 @@ def test_subscribers_receive_only_what_the_role_may_read(deployment):
         R.put(key, b"from the router")
     for s in clients.values():
         data_barrier(s)
-    assert got == expected("subscribe")
+    # the barrier's reply may overtake the puts (another lane): wait for every expected sample,
+    # then one more barrier, so a sample that should not arrive has had the same chance to
+    want = expected("subscribe")
+    deadline = time.monotonic() + 10.0
+    while not want <= got and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for s in clients.values():
+        data_barrier(s)
+    assert got == want
 
 
 def test_queries_are_routed_and_answered_only_where_the_role_may_query(deployment):
