@@ -40,6 +40,7 @@ if not (CHROMEDRIVER and CHROMIUM):
     pytest.skip("no chromium / chromedriver (apt-get install chromium chromium-driver)", allow_module_level=True)
 
 webdriver = pytest.importorskip("selenium.webdriver")
+from selenium.common.exceptions import TimeoutException  # noqa: E402
 from selenium.webdriver.chrome.options import Options  # noqa: E402
 from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
@@ -247,6 +248,35 @@ def drive_with_keys(driver, deployment: Deployment) -> ActionChains:
     return keys
 
 
+def wait_commands(driver, n: int, timeout: float = 120.0) -> None:
+    """Wait until the page's station has sent `n` commands, pressing the deadman again whenever the
+    station asks for it (the actor held under it: commands late on a loaded machine)."""
+    status = driver.find_element(By.ID, "teleop-status")
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if int(status.get_attribute("data-cmds") or 0) >= n:
+            return
+        if status.get_attribute("data-engaged") != "true":
+            wait_engaged(driver, max(1.0, end - time.monotonic()))
+        time.sleep(0.1)
+    raise AssertionError(f"the browser station sent fewer than {n} commands: {status.text}")
+
+
+def wait_driving(driver, timeout: float = 120.0) -> None:
+    """Wait until the page drives actor-0 (its row shows human mode), engaging again as the station
+    asks whenever the actor held first (commands late on a loaded machine)."""
+    end = time.monotonic() + timeout
+    row = '#actors tr[data-actor="actor-0"]'
+    while time.monotonic() < end:
+        wait_engaged(driver, max(1.0, end - time.monotonic()))
+        try:
+            WebDriverWait(driver, 10).until(lambda d: d.find_element(By.CSS_SELECTOR, row).get_attribute("data-mode") == "human")
+            return
+        except TimeoutException:
+            continue
+    raise AssertionError("the page never drove actor-0")
+
+
 def wait_engaged(driver, timeout: float = 90.0) -> None:
     """Wait until the page's station drives; when the station asks for a fresh press of the deadman
     (the actor held while it was held: e.g. input delayed on a loaded machine), press it again."""
@@ -285,13 +315,11 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     screenshot = os.environ.get("PROCTOR_DASHBOARD_SCREENSHOT")
     if screenshot:  # the camera too, for the picture
         driver.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"] input.camera').click()
-    wait_engaged(driver)
-    WebDriverWait(driver, 30).until(
-        lambda d: d.find_element(By.CSS_SELECTOR, '#actors tr[data-actor="actor-0"]').get_attribute("data-mode") == "human")
+    wait_driving(driver)
     if screenshot:
         WebDriverWait(driver, 30).until(lambda d: page_value(d, "window.proctor.framesReceived") >= 2)
         driver.save_screenshot(screenshot)
-    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 40)
+    wait_commands(driver, 40)
     # the actor moved under the browser station: its camera pose (obs[0:3]) changed while in human mode
     ours = [s for s in deployment.states if s["mode"] == "human" and s["station"].startswith("web-researcher-")]
     assert len(ours) >= 20
@@ -315,7 +343,7 @@ def test_closing_the_page_holds_the_actor(deployment, browser):
     drive_with_keys(driver, deployment)
     status = driver.find_element(By.ID, "teleop-status")
     wait_engaged(driver)
-    WebDriverWait(driver, 60).until(lambda d: int(status.get_attribute("data-cmds") or 0) >= 10)
+    wait_commands(driver, 10)
     wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", 10, "actor-0 in human mode")
     driver.quit()  # the page closes with the deadman held
     hold = wait_let_go(deployment, time.monotonic(), "the page closed")
