@@ -1,22 +1,15 @@
 """Actors outlive a learner restart: it resumes from its checkpoint and they carry on (real processes)."""
-import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from common.protocol import Keys, decode
+from tests.services.processes import spawn
 
 ROOT = Path(__file__).resolve().parents[2]
 K = Keys()
-
-
-def spawn(*argv, log):
-    return subprocess.Popen([sys.executable, "-m", "services.run", *argv], cwd=ROOT, stdout=log,
-                            stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
 @pytest.mark.timeout(240)

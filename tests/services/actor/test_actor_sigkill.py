@@ -1,11 +1,7 @@
 """An actor killed with SIGKILL and restarted on its run dir continues its sequence and loses nothing
 (real `python -m services.run` processes on a real router)."""
 import json
-import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,25 +10,11 @@ import torch
 
 from common.protocol import Keys, decode
 from services.actor.outbox import read_counters
+from tests.services.processes import spawn, wait_for as wait
 
 ROOT = Path(__file__).resolve().parents[3]
 K = Keys()
 pytestmark = pytest.mark.timeout(300)
-
-
-def spawn(*argv, log):
-    return subprocess.Popen([sys.executable, "-m", "services.run", *argv], cwd=ROOT, stdout=log,
-                            stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
-
-
-def wait(pred, what, timeout=90.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_actor_sigkilled_and_restarted_continues_its_sequence_and_loses_nothing(router, session, tmp_path):

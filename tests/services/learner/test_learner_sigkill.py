@@ -8,10 +8,7 @@ or sent to nobody, when the learner dies; the restarted learner must end up with
 the actor counts as produced (its durable counters), each exactly once.
 """
 import json
-import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,25 +18,11 @@ import torch
 
 from common.protocol import Keys, decode, encode
 from services.actor.outbox import read_counters
+from tests.services.processes import spawn, wait_for as wait
 
 ROOT = Path(__file__).resolve().parents[3]
 K = Keys()
 pytestmark = pytest.mark.timeout(300)
-
-
-def spawn(*argv, log):
-    return subprocess.Popen([sys.executable, "-m", "services.run", *argv], cwd=ROOT, stdout=log,
-                            stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
-
-
-def wait(pred, what, timeout=90.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def replay_rows(checkpoint: Path) -> dict:

@@ -2,10 +2,7 @@
 no epoch is reused, the used steps go on from where they were (never back to 0), the actor holds
 while no supervisor answers (no human step without a lease, no agent step on a state that needed
 help), and the oracle intervenes again after the restart."""
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -14,26 +11,12 @@ import pytest
 
 from common.protocol import Keys, decode
 from common.tasks import task_spec
+from tests.services.processes import spawn, wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
 K = Keys()
 #: seconds after the kill by which a step already commanded must have reached us (deadline 0.1 s + batching)
 IN_FLIGHT_S = 0.5
-
-
-def spawn(*argv, log) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "services.run", *argv], cwd=ROOT, stdout=log,
-                            stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
-
-
-def wait_for(predicate, what: str, timeout: float = 90.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 class Observer:
