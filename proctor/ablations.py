@@ -19,7 +19,6 @@ import json
 import math
 import multiprocessing
 import os
-import subprocess
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -118,16 +117,22 @@ def train_config(cell: dict, runs: str = "runs"):
                        run_dir=str(Path(runs) / "ablations" / cell_key(**cell)))
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+def adopt_into_ablations(source: str, variants=None, tasks=("active_track",), seeds=SEEDS,
+                        results: str = "results") -> list[str]:
+    """Fill missing cells from up-vs-train's `train` cells that are the same run (the paper form and
+    IA-SAC on ActiveTrack's protocol: equal resolved config; see `proctor.experiments.adopt_cells`)."""
+    from proctor.experiments import adopt_cells
+
+    out_dir = Path(results) / "ablations" / "cells"
+    targets = [(train_config(c), out_dir / f"{cell_key(**c)}.json",
+                {"cell": c, "variant": VARIANTS[c["variant"]].__dict__ | {"learner": dict(VARIANTS[c["variant"]].learner)}})
+               for c in cells(variants, tasks, seeds)]
+    return adopt_cells(targets, Path(source))
 
 
 def run_cell(cell: dict, runs: str, result_path: str, deadline: float | None, cfg=None) -> dict:
     """Train one cell (resuming its checkpoint); on completion write its result JSON atomically."""
+    from proctor.experiments import git_commit
     from proctor.train import run_training
 
     cfg = cfg or train_config(cell, runs)
@@ -376,12 +381,15 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     """Entry point from `proctor experiment ablations` (proctor/cli.py)."""
+    variants = args.variants.split(",") if args.variants else None
+    tasks = tuple(args.tasks.split(","))
+    seeds = tuple(int(s) for s in args.seeds.split(","))
+    if getattr(args, "adopt", None):
+        for path in adopt_into_ablations(args.adopt, variants, tasks, seeds, args.results):
+            print(f"[ablations] adopted {path}", flush=True)
     if args.aggregate_only:
         result = aggregate(args.results)
     else:
-        variants = args.variants.split(",") if args.variants else None
-        tasks = tuple(args.tasks.split(","))
-        seeds = tuple(int(s) for s in args.seeds.split(","))
         result = run_ablations(variants, tasks, seeds, jobs=args.jobs or 1, results=args.results, runs=args.runs,
                                max_minutes=args.max_minutes)
     print(json.dumps(result))

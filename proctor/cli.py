@@ -62,6 +62,11 @@ def cmd_experiment(args) -> int:
     from proctor.experiments import aggregate, run_experiment
 
     profile = "quick" if args.quick else "full"
+    if args.adopt:
+        from proctor.experiments import adopt_into_experiment
+
+        for path in adopt_into_experiment(args.name, profile, args.adopt, args.results):
+            print(f"[experiment] adopted {path}", file=sys.stderr)
     if args.aggregate_only:
         result = aggregate(args.name, profile, args.results)
     else:
@@ -170,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--results", default="results")
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
+    exp.add_argument("--adopt", metavar="DIR", help="first fill missing cells from up-vs-train's train cells in DIR "
+                                                    "(e.g. results/up-vs-train/cells) whose resolved config is the cell's")
     from proctor.ablations import add_arguments as ablations_arguments
 
     ablations_arguments(exp)  # --variants, --tasks, --seeds (ablations only)

@@ -12,6 +12,7 @@ invocation the finished cells are aggregated into a CSV, a markdown table and th
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -62,12 +63,24 @@ def cell_key(c: dict) -> str:
     return f"{c['method']}-b{c['budget']}-s{c['seed']}"
 
 
+def git_commit() -> str:
+    """The commit of the code running now ("unknown" outside a git checkout)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None, echo: bool = True) -> dict:
     """Train one cell (resuming if it has a checkpoint); on completion write its result JSON. Its
     log lines go to `<run_dir>/train.log`, and to stdout with `echo`."""
     from proctor.train import TrainConfig, run_training
 
     cfg = TrainConfig(**cell, run_dir=run_dir)
+    commit = git_commit()  # the code that runs this cell (taken before it runs)
     prefix = f"[{cell_key(cell)}]"
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     log_file = (Path(run_dir) / "train.log").open("a")
@@ -84,7 +97,8 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None,
         log_file.close()
     if out.get("complete"):
         rows = out.pop("rows")
-        record = {"cell": cell, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        record = {"cell": cell, "commit": commit, "summary": out, "rows": rows,
+                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         tmp = Path(result_path).with_suffix(".tmp")
         tmp.write_text(json.dumps(record) + "\n")
         os.replace(tmp, result_path)
@@ -150,6 +164,62 @@ def run_experiment(name: str, profile_name: str = "full", results: str = "result
     return {"experiment": name, "profile": profile_name, "ran": len(todo), "finished_now": finished, **table}
 
 
+def run_identity(cfg) -> dict:
+    """What makes a `proctor train` run what it is: its resolved config without the run directory.
+
+    Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
+    code are the same run: their replay and weight digests agree."""
+    d = dataclasses.asdict(cfg.resolved())
+    d.pop("run_dir")
+    return d
+
+
+def up_vs_train_config(cell: dict):
+    """The `TrainConfig` a `train` cell of `proctor experiment up-vs-train` ran (proctor/up_vs_train.py)."""
+    from proctor.train import TrainConfig
+
+    return TrainConfig(task=cell["task"], method=cell["method"], seed=cell["seed"], steps=cell["steps"])
+
+
+def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
+    """Reuse finished `train` cells of up-vs-train (under `source`) as cells of another grid.
+
+    targets: (TrainConfig, result path, record fields) per missing grid cell. A source cell is taken
+    only when its run's identity equals the target's; the copy keeps the source's rows, summary and
+    commit, and names the file it came from (`adopted_from`). Returns the paths written."""
+    sources = []
+    for p in sorted(Path(source).glob("train-*.json")):
+        record = json.loads(p.read_text())
+        sources.append((run_identity(up_vs_train_config(record["cell"])), p, record))
+    written = []
+    for cfg, result_path, fields in targets:
+        if Path(result_path).exists():
+            continue
+        want = run_identity(cfg)
+        match = next(((p, r) for ident, p, r in sources if ident == want), None)
+        if match is None:
+            continue
+        p, r = match
+        record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
+                  "finished": r["finished"], "adopted_from": str(p)}
+        Path(result_path).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(result_path).with_suffix(".tmp")
+        tmp.write_text(json.dumps(record) + "\n")
+        os.replace(tmp, result_path)
+        written.append(str(result_path))
+    return written
+
+
+def adopt_into_experiment(name: str, profile_name: str, source: str, results: str = "results") -> list[str]:
+    """`proctor experiment NAME --adopt DIR`: fill the grid's missing cells from up-vs-train's `train` cells."""
+    from proctor.train import TrainConfig
+
+    out_dir = Path(results) / name / profile_name
+    targets = [(TrainConfig(**c), out_dir / "cells" / f"{cell_key(c)}.json", {"cell": c})
+               for c in cells(PROFILES[(name, profile_name)])]
+    return adopt_cells(targets, Path(source))
+
+
 def cell_env_steps(run_dir: str) -> int:
     """Env steps a cell has reached, by its last evaluation row (0 before one)."""
     from common.evaluation import read_metrics
@@ -198,10 +268,12 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     lines = [f"# {name} ({profile_name}): {len(records)} of {expected} cells finished", "",
              f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
              f"over {profile.eval_episodes} episodes. Mean ± std over seeds. Steps to threshold: first "
-             f"evaluation with {THRESHOLDS[profile.task][0]} ≥ {THRESHOLDS[profile.task][1]} (nan: never).", "",
+             f"evaluation with {THRESHOLDS[profile.task][0]} ≥ {THRESHOLDS[profile.task][1]} (nan: never). "
+             f"Cells with `adopted_from` in their JSON are the same runs as `proctor experiment up-vs-train`'s "
+             f"`train` cells (equal resolved config; `proctor experiment {name} --adopt DIR`).", "",
              "| method | budget | seeds | final return | best return | camera losses after half | "
-             "train camera losses | best success rate | steps to threshold |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "train camera losses | best success rate | steps to threshold | code (commits) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for method in METHODS:
         for (m, budget), recs in sorted(groups.items()):
             if m != method:
@@ -214,7 +286,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
 
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
-                         f"{ms('steps_to_threshold')} |")
+                         f"{ms('steps_to_threshold')} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records and profile.task == "active_track":
         curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}

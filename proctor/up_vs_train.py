@@ -53,9 +53,13 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     run_dir = Path(runs) / "up-vs-train" / key
     t0 = time.time()
     if topology == "train":
-        from proctor.train import TrainConfig, run_training
+        import dataclasses
 
-        out = run_training(TrainConfig(task=TASK, method=method, seed=seed, steps=steps, run_dir=str(run_dir)),
+        from proctor.experiments import up_vs_train_config
+        from proctor.train import run_training
+
+        cfg = up_vs_train_config({"method": method, "seed": seed, "task": TASK, "steps": steps})
+        out = run_training(dataclasses.replace(cfg, run_dir=str(run_dir)),
                            log=lambda msg: print(f"[{key}] {msg}", flush=True))
         rows = out.pop("rows")
         summary = out

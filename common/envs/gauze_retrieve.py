@@ -21,7 +21,7 @@ constraint once both jaws touch and the gauze is lifted 2.5 mm), 50-step episode
   to 6.65 cm above the tray; SurRoL starts at its mid height).
 
 Before, the task had an RCM at (0, 3, 12) cm, x in [-5, 5] cm, z up to 6 cm, a start at z 2..5 cm
-and a 2.5 cm lift; SAC alone then reached a best success of 0.33 +- 0.13 (results/gauze-retrieve/full),
+and a 2.5 cm lift; SAC alone then reached a best success of 0.33 +- 0.13 (results/gauze-retrieve/before-one-loop),
 where the paper's SAC stays at 0. results/gauze-retrieve-difficulty/ has the measurement on this task. No SurRoL code or asset is used: the PSM is built from primitives and the dVRK
 modified-DH table (`kinematics.psm_arm`).
 

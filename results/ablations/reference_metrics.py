@@ -1,8 +1,8 @@
 """Run from the repository root: .venv/bin/python results/ablations/reference_metrics.py
 
-Learner metrics of results/active-track/full (gail_sac vs ia_sac), mean over seeds at chosen steps."""
+Learner metrics of results/active-track/before-one-loop (gail_sac vs ia_sac), mean over seeds at chosen steps."""
 import json, glob, numpy as np
-recs = {m: [json.load(open(f)) for f in sorted(glob.glob(f"results/active-track/full/cells/{m}-b500-s*.json"))]
+recs = {m: [json.load(open(f)) for f in sorted(glob.glob(f"results/active-track/before-one-loop/cells/{m}-b500-s*.json"))]
         for m in ("gail_sac", "ia_sac")}
 keys = ("return_mean", "alpha", "policy/entropy", "q/mean", "disc/accuracy", "disc/d_policy", "loss/imitation", "loss/bc")
 print("| method | env steps | " + " | ".join(keys) + " |")

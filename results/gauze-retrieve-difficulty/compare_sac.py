@@ -1,5 +1,5 @@
 """SAC alone: evaluation success per 1,000 env steps on the task before issue 11 (the 3 seeds of
-results/gauze-retrieve/full) and on this one (sac-s*.metrics.jsonl here); writes sac_table.md.
+results/gauze-retrieve/before-one-loop) and on this one (sac-s*.metrics.jsonl here); writes sac_table.md.
 
     .venv/bin/python results/gauze-retrieve-difficulty/compare_sac.py
 """
@@ -10,7 +10,7 @@ import json
 import os
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-OLD = os.path.join(HERE, "..", "gauze-retrieve", "full", "cells", "sac-b0-s{}.json")
+OLD = os.path.join(HERE, "..", "gauze-retrieve", "before-one-loop", "cells", "sac-b0-s{}.json")
 
 
 def old_curves() -> dict[str, dict[int, float]]:
@@ -46,7 +46,7 @@ def table(curves: dict[str, dict[int, float]]) -> str:
 def main() -> None:
     curves = {**old_curves(), **new_curves()}
     text = ("# SAC alone on GauzeRetrieve: evaluation success rate (100 episodes every 1,000 steps)\n\n"
-            "before: results/gauze-retrieve/full (task before issue 11); now: this task, "
+            "before: results/gauze-retrieve/before-one-loop (task before issue 11); now: this task, "
             "`proctor train --task gauze_retrieve --method sac --steps 40000 --seed S`.\n\n" + table(curves))
     with open(os.path.join(HERE, "sac_table.md"), "w") as f:
         f.write(text)

@@ -62,7 +62,7 @@ def test_no_intervention_after_the_window_and_a_running_segment_stops_at_its_end
 
 
 def test_unspent_budget_does_not_intervene_after_the_first_half(tmp_path):
-    # the bug of results/active-track/full: a budget not used up kept intervening after the first half
+    # the bug of results/active-track/before-one-loop: a budget not used up kept intervening after the first half
     run = serial(tmp_path, budget=3_000, seed=1)
     flags = human_flags(run, 4_000)
     assert 0 < run.supervisor.used < 3_000  # budget left over at the window's end

@@ -1,0 +1,64 @@
+"""Reusing up-vs-train's `train` cells in the paper grids and the ablations (proctor/experiments.py)."""
+import json
+
+from proctor.ablations import adopt_into_ablations
+from proctor.experiments import PROFILES, adopt_into_experiment, aggregate, cells, run_identity, up_vs_train_config
+from proctor.train import TrainConfig
+
+
+def _write_train_cell(cells_dir, method, seed, steps=10_000, commit="abc1234"):
+    cell = {"topology": "train", "method": method, "seed": seed, "task": "active_track", "steps": steps}
+    rows = [{"env_steps": 100 * (i + 1), "return_mean": 50.0 + i, "success_rate": 0.0, "camera_losses": 0}
+            for i in range(3)]
+    summary = {"final_return": 52.0, "best_return": 52.0, "best_success_rate": 0.0, "camera_losses_after_half": 0,
+               "train_camera_losses": 1, "interventions": 3, "demo_steps": 0, "method": method, "budget": 500,
+               "seed": seed, "steps": steps, "cell": f"train-{method}-s{seed}"}
+    path = cells_dir / f"train-{method}-s{seed}.json"
+    path.write_text(json.dumps({"cell": cell, "summary": summary, "rows": rows, "wall_s": 1.0, "commit": commit,
+                                "finished": "2026-12-15T00:00:00"}))
+    return path
+
+
+def test_identity_ignores_the_run_directory_and_resolves_the_tasks_defaults():
+    a = TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000, run_dir="x")
+    b = TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000, budget=500, eval_every=100,
+                    eval_episodes=5, run_dir="y")
+    assert run_identity(a) == run_identity(b)
+    assert run_identity(a) != run_identity(TrainConfig(task="active_track", method="ia_sac", seed=2, steps=10_000))
+    assert run_identity(a) != run_identity(TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000,
+                                                       budget=400))
+
+
+def test_the_active_track_grid_adopts_the_matching_train_cells_only(tmp_path):
+    source = tmp_path / "uvt"
+    source.mkdir()
+    _write_train_cell(source, "ia_sac", 0)
+    _write_train_cell(source, "sac", 1)
+    _write_train_cell(source, "gail_sac", 2, steps=2_000)  # another protocol: no grid cell is this run
+    written = adopt_into_experiment("active-track", "full", str(source), results=str(tmp_path / "results"))
+    names = sorted(p.rsplit("/", 1)[1] for p in written)
+    assert names == ["ia_sac-b500-s0.json", "sac-b0-s1.json"]
+    record = json.loads((tmp_path / "results/active-track/full/cells/ia_sac-b500-s0.json").read_text())
+    assert record["commit"] == "abc1234" and record["adopted_from"].endswith("train-ia_sac-s0.json")
+    assert record["cell"] in cells(PROFILES[("active-track", "full")])
+    # a second pass writes nothing (the cells exist), and the table names the code
+    assert adopt_into_experiment("active-track", "full", str(source), results=str(tmp_path / "results")) == []
+    aggregate("active-track", "full", str(tmp_path / "results"))
+    table = (tmp_path / "results/active-track/full/table.md").read_text()
+    assert "2 of 12 cells finished" in table and "abc1234" in table
+
+
+def test_the_ablations_adopt_the_paper_form_and_ia_sac_but_no_variant(tmp_path):
+    source = tmp_path / "uvt"
+    source.mkdir()
+    for method in ("gail_sac", "ia_sac", "hi_sac"):
+        _write_train_cell(source, method, 0)
+    written = adopt_into_ablations(str(source), None, ("active_track",), (0,), results=str(tmp_path / "results"))
+    assert sorted(p.rsplit("/", 1)[1] for p in written) == ["ia_sac-active_track-s0.json",
+                                                             "paper-active_track-s0.json"]
+
+
+def test_up_vs_train_config_is_what_its_train_topology_runs():
+    cfg = up_vs_train_config({"topology": "train", "method": "hi_sac", "seed": 2, "task": "active_track",
+                              "steps": 10_000})
+    assert (cfg.method, cfg.seed, cfg.steps, cfg.learner) == ("hi_sac", 2, 10_000, {})
