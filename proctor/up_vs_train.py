@@ -4,7 +4,9 @@ Each cell is (topology, method, seed) on ActiveTrack's full protocol (10,000 ste
 evaluation every 100 steps over 5 episodes of 200 steps):
 - `train`: `proctor train` (the serial topology, proctor/serial.py);
 - `up`: `proctor up --actors 2` (asynchronous, the same cores as processes over an embedded Zenoh
-  router; no scripted station, so the only human is the supervisor's oracle, as in `train`).
+  router; no scripted station, so the only human is the supervisor's oracle, as in `train`);
+- `up1` (only with `--topologies`): `proctor up --actors 1`, asynchronous: one actor, like `train`,
+  so a gap between `train` and `up` that `up1` shares is asynchrony itself, not the second actor.
 
 Finished cells are kept as JSON under `results/up-vs-train/cells/` with the git commit that made
 them; a `train` cell in progress resumes from its checkpoint, an `up` cell is run again whole.
@@ -28,6 +30,10 @@ from common.tasks import METHODS
 
 TASK, STEPS = "active_track", 10_000
 TOPOLOGIES = ("train", "up")
+#: Topologies run only when asked for (`--topologies`): `up1` is `proctor up --actors 1`, asynchronous,
+#: which tells "two actors" from "asynchrony itself" when `up` and `train` disagree.
+EXTRA_TOPOLOGIES = ("up1",)
+ACTORS = {"up": 2, "up1": 1}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -68,7 +74,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
             import shutil
 
             shutil.rmtree(run_dir)
-        argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", "2", "--insecure", "--without", "station",
+        argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", str(ACTORS[topology]), "--insecure", "--without", "station",
                 "--task", TASK, "--method", method, "--seed", str(seed), "--steps", str(steps),
                 "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml")]
         log = (Path(runs) / "up-vs-train" / f"{key}.log")
@@ -101,7 +107,7 @@ def aggregate(results: str = "results") -> dict:
              "|---|---|---|---|---|---|---|---|"]
     table = {}
     for method in METHODS:
-        for topology in TOPOLOGIES:
+        for topology in TOPOLOGIES + EXTRA_TOPOLOGIES:
             recs = sorted(groups.get((method, topology), []), key=lambda r: r["cell"]["seed"])
             if not recs:
                 continue
@@ -119,7 +125,7 @@ def aggregate(results: str = "results") -> dict:
 
         curves = {f"{m} ({t})": [r["rows"] for r in recs] for (m, t), recs in sorted(groups.items())}
         plots.plot_curves_by_method(curves, out_dir / "learning_curves.png",
-                                    title="ActiveTrack: proctor train vs proctor up --actors 2")
+                                    title="ActiveTrack: proctor train vs proctor up (up: 2 actors, up1: 1 actor)")
     return table
 
 
@@ -134,6 +140,9 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--aggregate-only", action="store_true")
     args = parser.parse_args(argv)
+    unknown = set(args.topologies.split(",")) - set(TOPOLOGIES + EXTRA_TOPOLOGIES)
+    if unknown:
+        parser.error(f"unknown topologies {sorted(unknown)}: choose from {', '.join(TOPOLOGIES + EXTRA_TOPOLOGIES)}")
     todo = []
     for seed in (int(s) for s in args.seeds.split(",")):
         for method in args.methods.split(","):

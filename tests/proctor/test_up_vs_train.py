@@ -1,0 +1,31 @@
+"""`proctor experiment up-vs-train`: topologies and the table (proctor/up_vs_train.py)."""
+import json
+
+import pytest
+
+from proctor.up_vs_train import aggregate, main
+
+
+def _write_cell(results, topology, method, seed, final):
+    cells = results / "up-vs-train" / "cells"
+    cells.mkdir(parents=True, exist_ok=True)
+    rows = [{"env_steps": 100, "return_mean": final - 10, "camera_losses": 0},
+            {"env_steps": 200, "return_mean": final, "camera_losses": 0}]
+    (cells / f"{topology}-{method}-s{seed}.json").write_text(json.dumps(
+        {"cell": {"topology": topology, "method": method, "seed": seed, "task": "active_track", "steps": 200},
+         "summary": {"human_steps": 10, "last_human_env_step": 90}, "rows": rows, "wall_s": 1.0,
+         "commit": "abc1234", "finished": "2026-12-15T00:00:00"}))
+
+
+def test_an_unknown_topology_is_refused_by_name(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--topologies", "train,upp", "--aggregate-only"])
+    assert exc.value.code == 2 and "upp" in capsys.readouterr().err
+
+
+def test_the_one_actor_asynchronous_cells_get_their_own_rows(tmp_path):
+    _write_cell(tmp_path, "train", "gail_sac", 0, 180.0)
+    _write_cell(tmp_path, "up1", "gail_sac", 0, 150.0)
+    table = aggregate(str(tmp_path))
+    assert table["gail_sac/train"]["final"] == [180.0] and table["gail_sac/up1"]["final"] == [150.0]
+    assert "| gail_sac | up1 | 0 | 150.0" in (tmp_path / "up-vs-train" / "table.md").read_text()
