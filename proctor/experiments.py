@@ -64,14 +64,21 @@ def cell_key(c: dict) -> str:
 
 
 def git_commit() -> str:
-    """The commit of the code running now ("unknown" outside a git checkout)."""
+    """The commit of the code running now, from the checkout this module was imported from, with
+    "-dirty" when its tracked Python files differ from that commit ("unknown" outside git).
+
+    Run an experiment from a worktree with `python -m proctor.cli …` (cwd first on sys.path): the
+    `.venv/bin/proctor` script imports the editable install's checkout instead."""
     import subprocess
 
+    here = Path(__file__).resolve().parent
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=here).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    return sha + ("-dirty" if dirty else "")
 
 
 def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None, echo: bool = True) -> dict:

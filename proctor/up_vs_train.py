@@ -38,11 +38,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    """The running code's commit, short, with "-dirty" when it has uncommitted changes."""
+    from proctor.experiments import git_commit as full_commit
+
+    sha = full_commit()
+    return sha if sha == "unknown" else sha[:7] + ("-dirty" if sha.endswith("-dirty") else "")
 
 
 def cell_key(topology: str, method: str, seed: int) -> str:

@@ -62,3 +62,17 @@ def test_up_vs_train_config_is_what_its_train_topology_runs():
     cfg = up_vs_train_config({"topology": "train", "method": "hi_sac", "seed": 2, "task": "active_track",
                               "steps": 10_000})
     assert (cfg.method, cfg.seed, cfg.steps, cfg.learner) == ("hi_sac", 2, 10_000, {})
+
+
+def test_the_recorded_commit_names_the_checkout_the_code_came_from():
+    import subprocess
+    from pathlib import Path
+
+    import proctor.experiments as experiments
+
+    here = Path(experiments.__file__).resolve().parent
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
+    commit = experiments.git_commit()
+    assert commit.split("-")[0] == head
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
+    assert commit.endswith("-dirty") == dirty
