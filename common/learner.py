@@ -327,12 +327,19 @@ class _FusedAdamStep:
                 self.opt.step()
                 return
             state = [self.opt.state[p] for p in params]
-            self._lists = (params, [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state],
-                           [s["step"] for s in state])
-        params, exp_avgs, exp_avg_sqs, steps = self._lists
+            # Every parameter of one optimiser has taken the same number of steps: they share one
+            # step tensor, so a step increments one scalar instead of one per parameter.
+            shared = state[0]["step"]
+            if any(not torch.equal(s["step"], shared) for s in state):
+                raise RuntimeError("optimiser parameters have different step counts; cannot share one")
+            for s in state:
+                s["step"] = shared
+            self._lists = (params, [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state], shared,
+                           [shared] * len(params))
+        params, exp_avgs, exp_avg_sqs, shared, steps = self._lists
         grads = [p.grad for p in params]
         g = self.opt.param_groups[0]
-        torch._foreach_add_(steps, 1)
+        shared.add_(1)
         torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
                            beta1=g["betas"][0], beta2=g["betas"][1], weight_decay=g["weight_decay"],
                            eps=g["eps"], maximize=False, grad_scale=None, found_inf=None)

@@ -173,10 +173,17 @@ class StackRunner:
         if buffers is not None:  # share activation buffers with another runner of the same shapes
             self.acts, self.gin, self.gx = buffers.acts, buffers.gin, buffers.gx
         else:
-            self.acts = [torch.empty(self.n, batch, layer.out_dim) for layer in stack.layers]
-            self.gin = [torch.empty(self.n, batch, layer.in_dim) for layer in stack.layers]
-            self.gx = torch.empty(batch, stack.in_dim)
+            device = self.W[0].device
+            self.acts = [torch.empty(self.n, batch, layer.out_dim, device=device) for layer in stack.layers]
+            self.gin = [torch.empty(self.n, batch, layer.in_dim, device=device) for layer in stack.layers]
+            self.gx = torch.empty(batch, stack.in_dim, device=device)
         self.x: torch.Tensor | None = None
+        self._grads: list[tuple[torch.Tensor, torch.Tensor]] | None = None  # (dW, db) buffers, see `_grad_buffers`
+        self._view_cache: dict = {}  # rows -> views of the buffers (see `_views`)
+        self._outer = [layer.out_dim == 1 for layer in stack.layers]  # layers whose input gradient is an outer product
+        # per member k: (last layer's weight column, transposed weights, activations), for input_grad_routed
+        self._members = [(self.W[-1][k][:, 0], [wt[k] for wt in self.WT], [a[k] for a in self.acts])
+                         for k in range(self.n)]
         if self.n == 1:  # 2-D views taken once: a single MLP runs as plain mm/addmm
             self.W1, self.WT1 = [w[0] for w in self.W], [w[0] for w in self.WT]
             self.b1 = [b[0, 0] for b in self.b]
@@ -208,28 +215,63 @@ class StackRunner:
         """
         if self.n == 1:
             return self._backward1(g[0], weight_grads, input_grad, accumulate, rows)
-        layers = self.stack.layers
-        sl = slice(None) if rows is None else rows
-        for i in range(len(layers) - 1, -1, -1):
-            h_in = (self.x if i == 0 else self.acts[i - 1])[:, sl]
+        grads = self._grad_buffers() if weight_grads else None
+        h, h_t, gin, gx = self._views(rows)
+        for i in range(len(self.W) - 1, -1, -1):
             if weight_grads:
-                gW, gb = layers[i].weight.grad, layers[i].bias.grad
+                hT = h_t[i] if i > 0 else self._rows_of(self.x, rows).transpose(1, 2)
+                gW, gb = grads[i]
                 if accumulate:
-                    gW.baddbmm_(h_in.transpose(1, 2), g)
+                    gW.baddbmm_(hT, g)
                     gb.add_(g.sum(1, keepdim=True))
                 else:
-                    torch.bmm(h_in.transpose(1, 2), g, out=gW)
+                    torch.bmm(hT, g, out=gW)
                     torch.sum(g, 1, keepdim=True, out=gb)
             if i == 0 and not input_grad:
                 return None
-            gi = self.gin[i][:, sl]
-            torch.bmm(g, self.WT[i], out=gi)
+            gi = gin[i]
+            if self._outer[i]:  # a width-1 output: an outer product, one rounded multiply per element as in bmm
+                torch.mul(g, self.WT[i], out=gi)
+            else:
+                torch.bmm(g, self.WT[i], out=gi)
             if i > 0:  # through the ReLU that produced h_in: zero where it was inactive (in place)
-                torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
+                torch.ops.aten.threshold_backward.grad_input(gi, h[i], 0.0, grad_input=gi)
             g = gi
-        if self.n == 1:
-            return g[0]
-        return torch.sum(g, 0, out=self.gx[sl])
+        return torch.sum(g, 0, out=gx)
+
+    def _rows_of(self, t: torch.Tensor, rows: slice | None) -> torch.Tensor:
+        """t restricted to the batch rows `rows` (dim 1 of a stacked [n, B, .], dim 0 of a 2-D [B, .])."""
+        if rows is None:
+            return t
+        return t[rows] if t.dim() == 2 else t[:, rows]
+
+    def _views(self, rows: slice | None):
+        """(inputs of each layer, their transposes, input-gradient buffers, dL/dx buffer) restricted to
+        `rows`; index 0 of the first two is None (layer 0's input is the last `forward`'s x). Views of
+        the persistent buffers, made once per rows and reused: slicing on every call costs ~20 tensor
+        ops per backward."""
+        key = None if rows is None else (rows.start, rows.stop, rows.step)
+        views = self._view_cache.get(key)
+        if views is None:
+            acts, gin = (self.acts1, self.gin1) if self.n == 1 else (self.acts, self.gin)
+            h = [None] + [self._rows_of(a, rows) for a in acts[:-1]]
+            h_t = [None] + [t.t() if t.dim() == 2 else t.transpose(1, 2) for t in h[1:]]
+            views = (h, h_t, [self._rows_of(gi, rows) for gi in gin], self._rows_of(self.gx, rows))
+            self._view_cache[key] = views
+        return views
+
+    def _grad_buffers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Each layer's persistent (weight.grad, bias.grad), looked up once (see `attach_grads`); for a
+        single member their 2-D views [in, out] and [out]."""
+        if self._grads is None:
+            layers = self.stack.layers
+            if any(layer.weight.grad is None or layer.bias.grad is None for layer in layers):
+                raise RuntimeError("StackRunner.backward with weight_grads needs attach_grads(module) first")
+            if self.n == 1:
+                self._grads = [(layer.weight.grad[0], layer.bias.grad[0, 0]) for layer in layers]
+            else:
+                self._grads = [(layer.weight.grad, layer.bias.grad) for layer in layers]
+        return self._grads
 
     def _forward1(self, x: torch.Tensor) -> torch.Tensor:
         """`forward` of a single member, on 2-D views."""
@@ -245,24 +287,27 @@ class StackRunner:
 
     def _backward1(self, g, weight_grads, input_grad, accumulate, rows):
         """`backward` of a single member, on 2-D views; g is [B, out]."""
-        layers = self.stack.layers
-        sl = slice(None) if rows is None else rows
-        for i in range(len(layers) - 1, -1, -1):
-            h_in = (self.x1 if i == 0 else self.acts1[i - 1])[sl]
+        grads = self._grad_buffers() if weight_grads else None
+        h, h_t, gin, _ = self._views(rows)
+        for i in range(len(self.W1) - 1, -1, -1):
             if weight_grads:
-                gW, gb = layers[i].weight.grad[0], layers[i].bias.grad[0, 0]
+                hT = h_t[i] if i > 0 else self._rows_of(self.x1, rows).t()
+                gW, gb = grads[i]
                 if accumulate:
-                    gW.addmm_(h_in.t(), g)
+                    gW.addmm_(hT, g)
                     gb.add_(g.sum(0))
                 else:
-                    torch.mm(h_in.t(), g, out=gW)
+                    torch.mm(hT, g, out=gW)
                     torch.sum(g, 0, out=gb)
             if i == 0 and not input_grad:
                 return None
-            gi = self.gin1[i][sl]
-            torch.mm(g, self.WT1[i], out=gi)
+            gi = gin[i]
+            if self._outer[i]:  # a width-1 output: an outer product, one rounded multiply per element as in mm
+                torch.mul(g, self.WT1[i], out=gi)
+            else:
+                torch.mm(g, self.WT1[i], out=gi)
             if i > 0:
-                torch.ops.aten.threshold_backward.grad_input(gi, h_in, 0.0, grad_input=gi)
+                torch.ops.aten.threshold_backward.grad_input(gi, h[i], 0.0, grad_input=gi)
             g = gi
         return g
 
@@ -274,18 +319,18 @@ class StackRunner:
         halves the big matmuls against a full `backward` of both twins.
         """
         gx, last = self.gx, len(self.W) - 1
-        for k in range(self.n):
+        for k, (w_last, WT, acts) in enumerate(self._members):
             rows = (which == k).nonzero().squeeze(1)
             if rows.numel() == 0:
                 continue
             g = None
             for i in range(last, -1, -1):
-                h_in = self.acts[i - 1][k].index_select(0, rows) if i > 0 else None
+                h_in = acts[i - 1].index_select(0, rows) if i > 0 else None
                 if i == last:  # d(scale·out)/d(h_in) = scale·w_last, the same row for every sample
-                    w = (self.W[i][k][:, 0] * scale).expand(len(rows), -1)
+                    w = (w_last * scale).expand(len(rows), -1)
                     g = torch.ops.aten.threshold_backward(w, h_in, 0.0) if h_in is not None else w.clone()
                     continue
-                g = torch.mm(g, self.WT[i][k])
+                g = torch.mm(g, WT[i])
                 if h_in is not None:
                     torch.ops.aten.threshold_backward.grad_input(g, h_in, 0.0, grad_input=g)
             gx.index_copy_(0, rows, g)
