@@ -64,7 +64,7 @@ _INT_FIELDS = ("policy_version", "actor_id", "seq")
 _TRAIN_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
 _ACTION_TOLERANCE = 1e-5
 CHECKPOINT_FORMAT = 1
-_RUNTIME_FIELDS = ("torch_threads", "flush_denormal")  # may differ between a checkpoint and its resume
+_RUNTIME_FIELDS = ("torch_threads", "flush_denormal", "device")  # may differ between a checkpoint and its resume
 
 
 @dataclass
@@ -139,6 +139,9 @@ class LearnerConfig:
     """torch.set_flush_denormal(True) on the thread that calls `update` (and stays set there):
     denormal floats (< 1.2e-38) become 0, which avoids CPU slow paths that make a matmul touching
     them 10-100x slower; with torch_threads=1 all of torch's CPU work runs on that thread"""
+    device: str = "cpu"
+    """torch device of the learner's networks, optimiser state and training batches: cpu, or cuda
+    (cuda:N) on a GPU node; weights and checkpoints stay CPU tensors either way"""
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -158,6 +161,8 @@ class LearnerConfig:
         if self.omega < 0:
             problems.append(f"omega must be >= 0, got {self.omega}")
         problems += self._variant_problems()
+        if not _is_device_name(self.device):
+            problems.append(f"device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
         if not self.hidden or min(self.hidden) < 1:
             problems.append(f"hidden must be non-empty positive widths, got {self.hidden}")
         if problems:
@@ -187,6 +192,26 @@ class LearnerConfig:
         if self.human_share is not None and not 0.0 < self.human_share < 1.0:
             problems.append(f"human_share must be in (0, 1), got {self.human_share}")
         return problems
+
+
+def _is_device_name(name) -> bool:
+    """'cpu', 'cuda' or 'cuda:N' (the devices a learner can run on)."""
+    if not isinstance(name, str):
+        return False
+    kind, sep, index = name.partition(":")
+    return name == "cpu" or (kind == "cuda" and (not sep or index.isdigit()))
+
+
+def learner_device(name: str) -> torch.device:
+    """The torch.device for LearnerConfig.device; ValueError naming it if it is CUDA and there is none."""
+    if name != "cpu" and not torch.cuda.is_available():
+        raise ValueError(f"LearnerConfig.device is {name!r}, but torch.cuda.is_available() is False on this "
+                         f"machine (torch {torch.__version__}); run with device 'cpu' or on a GPU node")
+    device = torch.device(name)
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(f"LearnerConfig.device is {name!r}, but this machine has "
+                         f"{torch.cuda.device_count()} CUDA device(s)")
+    return device
 
 
 # --- Loss terms (pure functions, unit-tested against hand computations) ---
@@ -355,13 +380,14 @@ def _act(actor: Actor, obs, deterministic: bool, gen: torch.Generator) -> np.nda
     if x.ndim not in (1, 2) or x.shape[-1] != actor.obs_dim:
         raise ValueError(f"obs must have shape [{actor.obs_dim}] or [B, {actor.obs_dim}], got {x.shape}")
     t = torch.from_numpy(x[None] if single else x)
+    device = actor.net.layers[0].weight.device
     with torch.no_grad():
         if deterministic:
-            a = actor.deterministic(t)
+            a = actor.deterministic(t.to(device))
         else:
-            eps = torch.randn(t.shape[0], actor.act_dim, generator=gen)
-            a = actor.sample(t, eps)[0]
-    a = a.numpy()
+            eps = torch.randn(t.shape[0], actor.act_dim, generator=gen)  # on the CPU: one noise stream on any device
+            a = actor.sample(t.to(device), eps.to(device))[0]
+    a = a.cpu().numpy()
     return a[0] if single else a
 
 
@@ -428,6 +454,7 @@ class Learner:
 
     def __init__(self, obs_dim: int, act_dim: int, config: LearnerConfig | None = None):
         self.config = cfg = config or LearnerConfig()
+        self.device = dev = learner_device(cfg.device)
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
@@ -441,9 +468,11 @@ class Learner:
             self.actor = Actor(obs_dim, act_dim, cfg.hidden)
             self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
             self.disc = Discriminator(obs_dim, act_dim, cfg.hidden)
+        for module in (self.actor, self.critic, self.disc):
+            module.to(dev)  # initialised on the CPU: the same weights on every device
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         alpha0 = cfg.init_alpha if cfg.fixed_alpha is None else cfg.fixed_alpha
-        self.log_alpha = torch.tensor(float(np.log(alpha0)), requires_grad=True)
+        self.log_alpha = torch.tensor(float(np.log(alpha0)), device=dev, requires_grad=True)
 
         adam = dict(lr=cfg.lr, fused=True)
         self._pi_params = [*self.actor.parameters(), self.log_alpha]  # actor + temperature
@@ -455,9 +484,10 @@ class Learner:
         self._target_params = list(self.critic_target.parameters())
 
         self._np_rng = np.random.default_rng(cfg.seed)
-        self._gen = torch.Generator().manual_seed(cfg.seed)  # update noise
-        self._act_gen = torch.Generator().manual_seed(cfg.seed + 1)  # act() noise
-        self._eps = torch.empty(2, cfg.batch_size, act_dim)
+        self._gen = torch.Generator(device=dev).manual_seed(cfg.seed)  # update noise
+        self._act_gen = torch.Generator().manual_seed(cfg.seed + 1)  # act() noise (CPU)
+        self._eps = torch.empty(2, cfg.batch_size, act_dim, device=dev)
+        self._uploads: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # rows buffer -> (host, device) copies
         self._batches = {src: self._alloc_batch() for src in ("all", "human", "agent")}
         self._build_runners()
 
@@ -469,42 +499,53 @@ class Learner:
 
     def _build_runners(self) -> None:
         """Persistent .grad buffers and the hand-written forward/backward runners (common.nets)."""
-        B, O, A = self.config.batch_size, self.obs_dim, self.act_dim
+        B, O, A, dev = self.config.batch_size, self.obs_dim, self.act_dim, self.device
         for module in (self.actor, self.critic, self.disc):
             attach_grads(module)
-        self.log_alpha.grad = torch.zeros(())
+        self.log_alpha.grad = torch.zeros((), device=dev)
         self._run_pi = StackRunner(self.actor.net, 2 * B)  # actor on [s; s'] in one pass
-        self._obs2 = torch.empty(2 * B, O)
+        self._obs2 = torch.empty(2 * B, O, device=dev)
         self._run_q = StackRunner(self.critic.net, B)  # both twins at once
         self._run_qt = StackRunner(self.critic_target.net, B, buffers=self._run_q)
-        self._x = torch.empty(B, O + A)  # [obs | action] input of critics and D
-        self._g_pi = torch.empty(1, B, 2 * A)  # dL/d[mean | log_std raw]
+        self._x = torch.empty(B, O + A, device=dev)  # [obs | action] input of critics and D
+        self._g_pi = torch.empty(1, B, 2 * A, device=dev)  # dL/d[mean | log_std raw]
         if self.method == "ia_sac":
             self._run_bc = StackRunner(self.actor.net, B)
-            self._g_bc = torch.zeros(1, B, 2 * A)  # the log-std half stays zero
+            self._g_bc = torch.zeros(1, B, 2 * A, device=dev)  # the log-std half stays zero
         if self.method == "gail_sac" and self.config.gail_states == "human":
             self._run_bc = StackRunner(self.actor.net, B)  # actor on the R_E batch of the GAIL term
-            self._g_bc = torch.zeros(1, B, 2 * A)
-            self._eps_e = torch.empty(B, A)
-            self._xe = torch.empty(B, O + A)
+            self._g_bc = torch.zeros(1, B, 2 * A, device=dev)
+            self._eps_e = torch.empty(B, A, device=dev)
+            self._xe = torch.empty(B, O + A, device=dev)
         if self.method == "gail_sac":
             self._run_d = StackRunner(self.disc.net, 2 * B)  # D step on [R_E batch; R_A batch]
             self._run_d_pi = StackRunner(self.disc.net, B)  # imitation term on [s, ã]
-            self._xd = torch.empty(2 * B, O + A)
-            self._gd = torch.empty(1, 2 * B, 1)
+            self._xd = torch.empty(2 * B, O + A, device=dev)
+            self._gd = torch.empty(1, 2 * B, 1, device=dev)
 
     def _alloc_batch(self):
-        """A preallocated packed-row sample buffer and zero-copy torch views of its fields."""
+        """A preallocated packed-row sample buffer and torch views of its fields: zero-copy on the CPU;
+        on another device the views are of a device copy that `_upload` refreshes."""
         slices = self.replay.agent.packed_slices
         rows = np.empty((self.config.batch_size, slices["terminated"].stop), np.float32)
         t, specs = torch.from_numpy(rows), self.replay.agent.specs
+        if self.device.type != "cpu":
+            host, t = t, torch.empty(t.shape, device=self.device)
+            self._uploads[id(rows)] = (host, t)
         views = {k: t[:, sl] if specs[k][0] else t[:, sl.start] for k, sl in slices.items()}
         return rows, views
+
+    def _upload(self, rows: np.ndarray) -> None:
+        """Copy a freshly sampled packed-row buffer to the learner's device (nothing to do on the CPU)."""
+        if self._uploads:
+            host, device = self._uploads[id(rows)]
+            device.copy_(host)
 
     def _sample(self, source: str) -> dict[str, torch.Tensor]:
         """Batch of `_TRAIN_KEYS` fields from `source` (views of a reused buffer)."""
         rows, views = self._batches[source]
         self.replay.sample_packed(self.config.batch_size, self._np_rng, source, rows)
+        self._upload(rows)
         return views
 
     # --- data in ---
@@ -583,7 +624,7 @@ class Learner:
             bound = 1.0 - cfg.disc_action_clip
             x[:, O:].clamp_(-bound, bound)
         if cfg.disc_input_noise > 0:
-            x.add_(torch.randn(x.shape, generator=self._gen).mul_(cfg.disc_input_noise))
+            x.add_(torch.randn(x.shape, generator=self._gen, device=x.device).mul_(cfg.disc_input_noise))
         return x
 
     @torch.no_grad()
@@ -627,7 +668,7 @@ class Learner:
         cfg, B = self.config, self.config.batch_size
         params = list(self.disc.parameters())
         x = x.detach().clone()
-        mix = torch.rand(B, 1, generator=self._gen)
+        mix = torch.rand(B, 1, generator=self._gen, device=x.device)
         with torch.enable_grad():
             logits = self.disc.net(x)[0, :, 0]
             x_hat = (mix * x[:B] + (1.0 - mix) * x[B:]).requires_grad_(True)
@@ -679,6 +720,7 @@ class Learner:
         self.replay.sample_packed(k, self._np_rng, "human", rows[:k])
         if k < B:
             self.replay.sample_packed(B - k, self._np_rng, "agent", rows[k:])
+        self._upload(rows)
         return views
 
     def _policy_forward(self, runner: StackRunner, obs: torch.Tensor, eps: torch.Tensor):
@@ -814,23 +856,28 @@ class Learner:
     # --- checkpoints ---
 
     def state_dict(self) -> dict:
-        """Everything needed to resume exactly; loadable with `torch.load(path)` (weights_only)."""
+        """Everything needed to resume exactly; loadable with `torch.load(path)` (weights_only).
+
+        Every tensor is on the CPU whatever the learner's device, so a checkpoint loads anywhere.
+        """
+        cpu = (lambda tree: tree) if self.device.type == "cpu" else _on_cpu
         return {
             "format": CHECKPOINT_FORMAT,
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
             "config": dataclasses.asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "disc": self.disc.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "disc_opt": self.disc_opt.state_dict(),
+            "actor": cpu(self.actor.state_dict()),
+            "critic": cpu(self.critic.state_dict()),
+            "critic_target": cpu(self.critic_target.state_dict()),
+            "disc": cpu(self.disc.state_dict()),
+            "log_alpha": self.log_alpha.detach().clone().cpu(),
+            "actor_opt": cpu(self.actor_opt.state_dict()),
+            "critic_opt": cpu(self.critic_opt.state_dict()),
+            "disc_opt": cpu(self.disc_opt.state_dict()),
             "replay": _map_arrays(self.replay.state_dict(), torch.from_numpy),
             "np_rng": self._np_rng.bit_generator.state,
             "torch_gen": self._gen.get_state(),
+            "torch_gen_device": self.device.type,
             "act_gen": self._act_gen.get_state(),
             "counters": {"updates": self.updates, "disc_updates": self.disc_updates, "ingested": self.ingested,
                          "disc_due": self.disc_due},
@@ -863,20 +910,30 @@ class Learner:
             stepper.reset()
         self.replay.load_state_dict(_map_arrays(state["replay"], lambda t: np.asarray(t)))
         self._np_rng.bit_generator.state = state["np_rng"]
-        self._gen.set_state(state["torch_gen"])
-        self._act_gen.set_state(state["act_gen"])
         c = state["counters"]
+        if state.get("torch_gen_device", "cpu") == self.device.type:
+            self._gen.set_state(state["torch_gen"])
+        else:  # a CPU generator's state does not fit a CUDA one: a fresh stream, seeded by the step count
+            self._gen.manual_seed(self.config.seed + int(c["updates"]))
+        self._act_gen.set_state(state["act_gen"])
         self.updates, self.disc_updates, self.ingested = int(c["updates"]), int(c["disc_updates"]), int(c["ingested"])
         self.disc_due = int(c.get("disc_due", 0))  # checkpoints from before the env-step schedule: 0
         self._last = dict(state.get("last_metrics", {}))
 
     @classmethod
-    def from_state_dict(cls, state: Mapping, torch_threads: int | None = 1) -> "Learner":
-        """A learner built from the checkpoint's own dims and config, then restored."""
-        config = LearnerConfig(**{**state["config"], "torch_threads": torch_threads})
+    def from_state_dict(cls, state: Mapping, torch_threads: int | None = 1, device: str | None = None) -> "Learner":
+        """A learner built from the checkpoint's own dims and config, then restored (on `device`, default
+        the checkpoint's)."""
+        config = LearnerConfig(**{**state["config"], "torch_threads": torch_threads,
+                                  "device": device or state["config"].get("device", "cpu")})
         learner = cls(state["obs_dim"], state["act_dim"], config)
         learner.load_state_dict(state)
         return learner
+
+
+def _on_cpu(tree):
+    """A state dict with every tensor on the CPU (the same tensors when they already are)."""
+    return _map_arrays(tree, lambda t: t.cpu() if isinstance(t, torch.Tensor) else t)
 
 
 def _map_arrays(tree, fn):

@@ -349,3 +349,61 @@ def test_human_share_falls_back_to_uniform_without_human_data():
 def test_bad_knobs_are_rejected_by_name(bad, word):
     with pytest.raises(ValueError, match=word):
         LearnerConfig(**bad)
+
+
+# --- LearnerConfig.device (issue 11 item 5): the same code on every device ---
+
+
+@pytest.mark.parametrize("method", sorted(BEFORE_KNOBS))
+def test_device_cpu_is_bit_identical_to_the_default(method):
+    assert digest(trained(method, device="cpu")) == BEFORE_KNOBS[method]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+@pytest.mark.parametrize("device", ["cuda", "cuda:1"])
+def test_cuda_without_cuda_is_a_clear_error(device):
+    with pytest.raises(ValueError, match=rf"device is '{device}'.*torch.cuda.is_available\(\) is False"):
+        Learner(OBS, ACT, LearnerConfig(method="gail_sac", **SMALL, device=device))
+
+
+@pytest.mark.parametrize("bad", ["gpu", "cuda:x", "cuda:", "", 0])
+def test_device_name_is_checked(bad):
+    with pytest.raises(ValueError, match="device must be 'cpu', 'cuda' or 'cuda:N'"):
+        LearnerConfig(device=bad)
+
+
+def test_a_gpu_nodes_checkpoint_resumes_on_the_cpu():
+    """A checkpoint whose config says cuda (a GPU node's) loads on a CPU with device='cpu', holds CPU
+    tensors only, and continues exactly as the learner that wrote it; without the override the
+    device it names is refused by name."""
+    a = trained("gail_sac")
+    state = torch.load(io.BytesIO(_saved(a.state_dict())))
+    state["config"] = {**state["config"], "device": "cuda"}
+    tensors = [t for t in _leaves(state) if isinstance(t, torch.Tensor)]
+    assert tensors and all(t.device.type == "cpu" for t in tensors)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="'cuda'"):
+            Learner.from_state_dict(state)
+    b = Learner.from_state_dict(state, device="cpu")
+    assert b.config.device == "cpu" and b.metrics() == a.metrics()
+    for learner in (a, b):
+        learner.ingest(transitions(20, 0.3, seed=2))
+        learner.update(5)
+    assert digest(a) == digest(b)
+
+
+def _saved(state) -> bytes:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    return buf.getvalue()
+
+
+def _leaves(tree):
+    if isinstance(tree, dict):
+        for v in tree.values():
+            yield from _leaves(v)
+    elif isinstance(tree, (list, tuple)):
+        for v in tree:
+            yield from _leaves(v)
+    else:
+        yield tree
