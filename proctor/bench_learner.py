@@ -11,6 +11,11 @@ same one as ours in each block; SB3 users who do not set it see the "ieee" figur
 
     .venv/bin/python -m proctor.bench_learner --steps 25 --rounds 20 --threads 1
 
+Each block is timed twice: wall clock (`steps_per_s`, `ratio_vs_sb3`) and the process's CPU time
+(`cpu_steps_per_s`, `ratio_vs_sb3_cpu`), which on a machine shared with other jobs counts only the
+time this process ran. `--device cuda` runs all of them on a GPU (the CPU time then means little);
+the JSON's config says which device the run used.
+
 SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
 """
 from __future__ import annotations
@@ -42,15 +47,15 @@ def _random_transitions(n: int, obs_dim: int, act_dim: int, human_fraction: floa
     }
 
 
-def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int) -> Learner:
+def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int, device: str = "cpu") -> Learner:
     cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads,
-                        flush_denormal=False)  # the bench sets it per block, for SB3 too
+                        flush_denormal=False, device=device)  # the bench sets flush per block, for SB3 too
     learner = Learner(obs_dim, act_dim, cfg)
     learner.ingest(_random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0 if method == "sac" else 0.2, 0))
     return learner
 
 
-def _sb3_model(obs_dim: int, act_dim: int):
+def _sb3_model(obs_dim: int, act_dim: int, device: str = "cpu"):
     """An SB3 SAC with the same sizes and a replay buffer filled with random transitions."""
     import gymnasium as gym
     from stable_baselines3 import SAC
@@ -67,7 +72,7 @@ def _sb3_model(obs_dim: int, act_dim: int):
             return np.zeros(obs_dim, np.float32), 0.0, False, False, {}
 
     model = SAC("MlpPolicy", _Box(), batch_size=256, buffer_size=BUFFER_FILL, learning_starts=0,
-                policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=0)
+                policy_kwargs={"net_arch": [256, 256]}, device=device, seed=0)
     model.set_logger(configure(None, []))
     data = _random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0, 0)
     rb = model.replay_buffer
@@ -88,24 +93,34 @@ def _quartiles(values: list[float]) -> list[float]:
     return [q[0], q[2]]
 
 
-def _rate(fn, steps: int) -> float:
-    t0 = time.perf_counter()
+def _rates(fn, steps: int, device: str) -> tuple[float, float]:
+    """(steps per wall-clock second, steps per second of this process's CPU time) of fn(steps)."""
+    sync = torch.cuda.synchronize if device != "cpu" else (lambda: None)
+    sync()
+    t0, c0 = time.perf_counter(), time.process_time()
     fn(steps)
-    return steps / (time.perf_counter() - t0)
+    sync()
+    return steps / (time.perf_counter() - t0), steps / max(time.process_time() - c0, 1e-9)
+
+
+def _ratios(per_round: dict) -> dict:
+    """Per-round ratios of ours to SB3, for each flush mode and learner."""
+    return {m: {k: [a / b for a, b in zip(r[k], r["sb3_sac"])] for k in ("ours_sac", "ours_gail_sac")}
+            for m, r in per_round.items()}
 
 
 def bench_learner(steps: int = 25, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
-                  include_sb3: bool = True, rounds: int = 20, warmup: int = 20) -> dict:
+                  include_sb3: bool = True, rounds: int = 20, warmup: int = 20, device: str = "cpu") -> dict:
     """Median gradient steps/s of ours (sac, gail_sac) and SB3 SAC, interleaved over `rounds`."""
     torch.set_num_threads(threads)
     runners = {
-        "ours_sac": _our_learner("sac", obs_dim, act_dim, threads).update,
-        "ours_gail_sac": _our_learner("gail_sac", obs_dim, act_dim, threads).update,
+        "ours_sac": _our_learner("sac", obs_dim, act_dim, threads, device).update,
+        "ours_gail_sac": _our_learner("gail_sac", obs_dim, act_dim, threads, device).update,
     }
     sb3_reason = None
     if include_sb3:
         try:
-            model = _sb3_model(obs_dim, act_dim)
+            model = _sb3_model(obs_dim, act_dim, device)
             runners["sb3_sac"] = lambda n: model.train(gradient_steps=n, batch_size=256)
         except ImportError as exc:
             sb3_reason = f"stable-baselines3 not importable: {exc}"
@@ -118,29 +133,37 @@ def bench_learner(steps: int = 25, threads: int = 1, obs_dim: int = 10, act_dim:
         for fn in runners.values():
             fn(warmup)
     per_round = {m: {k: [] for k in runners} for m in modes}
+    per_round_cpu = {m: {k: [] for k in runners} for m in modes}
     for _ in range(rounds):
         for mode, flush in modes.items():
             torch.set_flush_denormal(flush)
             for k, fn in runners.items():
-                per_round[mode][k].append(_rate(fn, steps))
+                wall, cpu = _rates(fn, steps, device)
+                per_round[mode][k].append(wall)
+                per_round_cpu[mode][k].append(cpu)
     torch.set_flush_denormal(False)
 
+    medians = lambda rounds_: {m: {k: statistics.median(v) for k, v in r.items()} for m, r in rounds_.items()}
     result = {
         "config": {"steps": steps, "rounds": rounds, "threads": threads, "obs_dim": obs_dim,
-                   "act_dim": act_dim, "hidden": [256, 256], "batch_size": 256,
+                   "act_dim": act_dim, "hidden": [256, 256], "batch_size": 256, "device": device,
                    "torch": torch.__version__},
-        "steps_per_s": {m: {k: statistics.median(v) for k, v in r.items()} for m, r in per_round.items()},
+        "steps_per_s": medians(per_round),
+        "cpu_steps_per_s": medians(per_round_cpu),
         "per_round": per_round,
+        "per_round_cpu": per_round_cpu,
         "sb3": None,
     }
     if "sb3_sac" in runners:
         import stable_baselines3
 
         result["sb3"] = {"version": stable_baselines3.__version__}
-        ratios = {m: {k: [a / b for a, b in zip(r[k], r["sb3_sac"])] for k in ("ours_sac", "ours_gail_sac")}
-                  for m, r in per_round.items()}
-        result["ratio_vs_sb3"] = {m: {k: statistics.median(v) for k, v in r.items()} for m, r in ratios.items()}
+        ratios, ratios_cpu = _ratios(per_round), _ratios(per_round_cpu)
+        result["ratio_vs_sb3"] = medians(ratios)
         result["ratio_vs_sb3_quartiles"] = {m: {k: _quartiles(v) for k, v in r.items()} for m, r in ratios.items()}
+        result["ratio_vs_sb3_cpu"] = medians(ratios_cpu)
+        result["ratio_vs_sb3_cpu_quartiles"] = {m: {k: _quartiles(v) for k, v in r.items()}
+                                                for m, r in ratios_cpu.items()}
     else:
         result["sb3_reason"] = sb3_reason
     return result
@@ -154,9 +177,10 @@ def main(argv=None) -> None:
     p.add_argument("--obs-dim", type=int, default=10)
     p.add_argument("--act-dim", type=int, default=3)
     p.add_argument("--no-sb3", action="store_true", help="skip the stable-baselines3 measurement")
+    p.add_argument("--device", default="cpu", help="torch device of all of them: cpu or cuda (LearnerConfig.device)")
     args = p.parse_args(argv)
     print(json.dumps(bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim,
-                                   not args.no_sb3, args.rounds), indent=2))
+                                   not args.no_sb3, args.rounds, device=args.device), indent=2))
 
 
 if __name__ == "__main__":

@@ -114,7 +114,8 @@ def cmd_secure_init(args) -> int:
 def cmd_bench_learner(args) -> int:
     from proctor.bench_learner import bench_learner
 
-    result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds)
+    result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds,
+                           device=args.device)
     _emit({"bench": "learner", **result}, args.json)
     return 0
 
@@ -232,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--obs-dim", type=int, default=10)
     lb.add_argument("--act-dim", type=int, default=3)
     lb.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3 (an optional dependency)")
+    lb.add_argument("--device", default="cpu", help="torch device of all of them: cpu or cuda (LearnerConfig.device)")
     lb.add_argument("--json", action="store_true")
     lb.set_defaults(func=cmd_bench_learner)
     mtm = bench_sub.add_parser("mtm", help="MTM sample (CDR over Zenoh) -> station action latency, loopback")
