@@ -63,6 +63,8 @@ class TrainConfig:
     """reaction delay of the scripted operator (steps)"""
     run_dir: str | None = None
     """default runs/{task}-{method}-b{budget}-s{seed}"""
+    device: str | None = None
+    """the learner's torch device, cpu or cuda (LearnerConfig.device; none: cpu); a run may resume on another"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, lr, omega, ...)"""
 
@@ -96,7 +98,7 @@ class TrainConfig:
                             eval_episode_steps=c.eval_episode_steps, utd=c.updates_per_step,
                             learning_starts=c.learning_starts, weights_every=c.weights_every,
                             operator_noise=c.operator_noise, operator_delay=c.operator_delay, run_dir=c.run_dir,
-                            learner=dict(c.learner))
+                            learner={**({"device": c.device} if c.device else {}), **c.learner})
 
 
 #: the `proctor train` flags (common/config.py); `learner` overrides come from --batch-size
@@ -104,7 +106,7 @@ TRAIN_OPTIONS = tuple(Option(name, choices=choices) for name, choices in (
     ("task", TASK_NAMES), ("method", METHODS), ("steps", None), ("seed", None), ("budget", None),
     ("demo_steps", None), ("eval_every", None), ("eval_episodes", None), ("eval_episode_steps", None),
     ("updates_per_step", None), ("learning_starts", None), ("weights_every", None), ("checkpoint_every", None),
-    ("operator_noise", None), ("operator_delay", None), ("run_dir", None)))
+    ("operator_noise", None), ("operator_delay", None), ("run_dir", None), ("device", None)))
 
 
 def cell_name(cfg: TrainConfig) -> str:
@@ -112,7 +114,7 @@ def cell_name(cfg: TrainConfig) -> str:
 
 
 def _comparable(d: dict) -> dict:
-    return {k: v for k, v in d.items() if k != "run_dir"}
+    return {k: v for k, v in d.items() if k not in ("run_dir", "device")}
 
 
 def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None,

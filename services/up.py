@@ -97,6 +97,8 @@ class UpConfig:
     errors; every service's full log is in <run-dir>/logs/ either way)"""
     dashboard: str | None = None
     """HOST:PORT: also run the compose file's dashboard service there (the web page; none: no dashboard)"""
+    device: str | None = None
+    """the learner's torch device, cpu or cuda (passed as PROCTOR_DEVICE; none: $PROCTOR_DEVICE or cpu)"""
 
 
 def interpolate(value: str, env: dict) -> str:
@@ -259,6 +261,8 @@ def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
     }
     if cfg.dashboard:
         variables["PROCTOR_DASHBOARD"] = cfg.dashboard
+    if cfg.device:
+        variables["PROCTOR_DEVICE"] = cfg.device
     return variables
 
 
@@ -528,7 +532,7 @@ UP_OPTIONS = (
     Option("run_dir"), Option("tls"), Option("insecure"), Option("control_period", env="PROCTOR_CONTROL_PERIOD"),
     Option("frames", env="PROCTOR_FRAMES"), Option("max_restarts"), Option("restart_window_s", flag="--restart-window"),
     Option("verbose"),
-    Option("dashboard"),
+    Option("dashboard"), Option("device"),
 )
 
 

@@ -100,6 +100,9 @@ class LearnerServiceConfig:
     """group commit: fsync once this many journaled batches wait"""
     ack_every: float = 0.5
     """seconds between two `ack` messages when no new batch became durable"""
+    device: str | None = None
+    """torch device of the learning core: cpu, or cuda (cuda:N) on a GPU node (LearnerConfig.device);
+    none: LearnerConfig's (cpu)"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, hidden, lr, omega, buffer_capacity, ...)"""
 
@@ -141,7 +144,7 @@ class LearnerServiceConfig:
         from common.learner import LearnerConfig
 
         return LearnerConfig(**{"method": self.method, "seed": self.seed, "learning_starts": self.learning_starts,
-                                **self.learner})
+                                **({"device": self.device} if self.device else {}), **self.learner})
 
 
 def task_dims(task: str) -> tuple[int, int]:

@@ -56,7 +56,7 @@ LEARNER_OPTIONS = (
     Option("seed", env="PROCTOR_SEED"), Option("steps", env="PROCTOR_STEPS"), Option("utd"), Option("weights_every"),
     Option("checkpoint_every"), Option("stats_every"), Option("learning_starts"), Option("max_update_debt"),
     Option("flow_slack"), Option("journal_sync_ms"), Option("journal_sync_records"), Option("ack_every"),
-    Option("run_dir", env="PROCTOR_LEARNER_RUN_DIR"), Option("id"),
+    Option("run_dir", env="PROCTOR_LEARNER_RUN_DIR"), Option("id"), Option("device", env="PROCTOR_DEVICE"),
 )
 SERVICE_OPTIONS = (Option("sync", env="PROCTOR_SYNC"), Option("update_chunk"), Option("linger"))
 
