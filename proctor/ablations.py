@@ -119,8 +119,9 @@ def train_config(cell: dict, runs: str = "runs"):
 
 def adopt_into_ablations(source: str, variants=None, tasks=("active_track",), seeds=SEEDS,
                         results: str = "results") -> list[str]:
-    """Fill missing cells from up-vs-train's `train` cells that are the same run (the paper form and
-    IA-SAC on ActiveTrack's protocol: equal resolved config; see `proctor.experiments.adopt_cells`)."""
+    """Fill missing cells from finished cells of another experiment that are the same run (e.g. the
+    paper form and IA-SAC from up-vs-train's `train` cells or a grid's: equal resolved config; see
+    `proctor.experiments.adopt_cells`)."""
     from proctor.experiments import adopt_cells
 
     out_dir = Path(results) / "ablations" / "cells"

@@ -176,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--results", default="results")
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
-    exp.add_argument("--adopt", metavar="DIR", help="first fill missing cells from up-vs-train's train cells in DIR "
-                                                    "(e.g. results/up-vs-train/cells) whose resolved config is the cell's")
+    exp.add_argument("--adopt", metavar="DIR", help="first fill missing cells from the finished cells in DIR (e.g. "
+                                                    "results/up-vs-train/cells, results/ablations/cells) that are the same "
+                                                    "run: equal resolved config")
     from proctor.ablations import add_arguments as ablations_arguments
 
     ablations_arguments(exp)  # --variants, --tasks, --seeds (ablations only)

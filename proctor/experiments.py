@@ -188,16 +188,35 @@ def up_vs_train_config(cell: dict):
     return TrainConfig(task=cell["task"], method=cell["method"], seed=cell["seed"], steps=cell["steps"])
 
 
-def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
-    """Reuse finished `train` cells of up-vs-train (under `source`) as cells of another grid.
+def source_config(record: dict):
+    """The `TrainConfig` a finished cell of any experiment ran, from its record: an up-vs-train `train`
+    cell, an ablation cell (variant × task × seed) or a grid cell (TrainConfig fields); None for
+    cells that are not `proctor train` runs (up-vs-train's `up` topologies)."""
+    from proctor.train import TrainConfig
 
-    targets: (TrainConfig, result path, record fields) per missing grid cell. A source cell is taken
-    only when its run's identity equals the target's; the copy keeps the source's rows, summary and
-    commit, and names the file it came from (`adopted_from`). Returns the paths written."""
+    cell = record["cell"]
+    if "topology" in cell:
+        return up_vs_train_config(cell) if cell["topology"] == "train" else None
+    if "variant" in cell:
+        from proctor.ablations import VARIANTS, train_config
+
+        return train_config(cell) if cell["variant"] in VARIANTS else None
+    return TrainConfig(**cell)
+
+
+def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
+    """Reuse finished cells of another experiment (the `*.json` under `source`) that are the same run.
+
+    targets: (TrainConfig, result path, record fields) per grid cell. A source cell is taken only
+    when its run's identity equals the target's (`run_identity`); the copy keeps the source's rows,
+    summary and commit, and names the file it came from (`adopted_from`). A cell that is itself
+    adopted is not adopted again (take it from where it came). Returns the paths written."""
     sources = []
-    for p in sorted(Path(source).glob("train-*.json")):
+    for p in sorted(Path(source).glob("*.json")):
         record = json.loads(p.read_text())
-        sources.append((run_identity(up_vs_train_config(record["cell"])), p, record))
+        cfg = None if "adopted_from" in record else source_config(record)
+        if cfg is not None:
+            sources.append((run_identity(cfg), p, record))
     written = []
     for cfg, result_path, fields in targets:
         if Path(result_path).exists():
@@ -218,7 +237,7 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
 
 
 def adopt_into_experiment(name: str, profile_name: str, source: str, results: str = "results") -> list[str]:
-    """`proctor experiment NAME --adopt DIR`: fill the grid's missing cells from up-vs-train's `train` cells."""
+    """`proctor experiment NAME --adopt DIR`: fill the grid's missing cells from the same runs in DIR."""
     from proctor.train import TrainConfig
 
     out_dir = Path(results) / name / profile_name

@@ -76,3 +76,25 @@ def test_the_recorded_commit_names_the_checkout_the_code_came_from():
     assert commit.split("-")[0] == head
     dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
     assert commit.endswith("-dirty") == dirty
+
+
+def test_a_grid_adopts_ablation_cells_of_the_same_run_but_not_adopted_copies(tmp_path):
+    """GauzeRetrieve's ablation protocol (budget 1,500) is the grid's b1500 column: run once, used twice."""
+    from proctor.ablations import adopt_into_ablations
+
+    abl = tmp_path / "results" / "ablations" / "cells"
+    abl.mkdir(parents=True)
+    rows = [{"env_steps": 1000, "return_mean": 0.0, "success_rate": 0.5, "camera_losses": 0}]
+    summary = {"final_return": 0.0, "best_return": 0.0, "best_success_rate": 0.5, "camera_losses_after_half": 0,
+               "train_camera_losses": 0}
+    for variant, seed in (("ia_sac", 0), ("alpha_cap", 0)):
+        (abl / f"{variant}-gauze_retrieve-s{seed}.json").write_text(json.dumps(
+            {"cell": {"variant": variant, "task": "gauze_retrieve", "seed": seed}, "commit": "def5678",
+             "summary": summary, "rows": rows, "finished": "2026-12-15T00:00:00"}))
+    written = adopt_into_experiment("gauze-retrieve", "full", str(abl), results=str(tmp_path / "results"))
+    assert [p.rsplit("/", 1)[1] for p in written] == ["ia_sac-b1500-s0.json"]  # alpha_cap is not the grid's gail_sac
+    # the adopted grid cell is not a source for a third experiment: the ablation cell is
+    grid = tmp_path / "results" / "gauze-retrieve" / "full" / "cells"
+    (abl / "ia_sac-gauze_retrieve-s0.json").unlink()
+    again = adopt_into_ablations(str(grid), ["ia_sac"], ("gauze_retrieve",), (0,), results=str(tmp_path / "results"))
+    assert again == []
