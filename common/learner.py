@@ -522,6 +522,27 @@ class Learner:
             self._run_d_pi = StackRunner(self.disc.net, B)  # imitation term on [s, ã]
             self._xd = torch.empty(2 * B, O + A, device=dev)
             self._gd = torch.empty(1, 2 * B, 1, device=dev)
+        self._build_views()
+
+    def _build_views(self) -> None:
+        """Views of the persistent buffers that the gradient steps write and read, taken once (slicing
+        them on every step was ~40 tensor ops per update). Buffers shared by two runners (critic and
+        target critic) give one view for both: read it before the next forward overwrites it."""
+        B, O, A = self.config.batch_size, self.obs_dim, self.act_dim
+        self._x_obs, self._x_act = self._x[:, :O], self._x[:, O:]
+        self._obs2_now, self._obs2_next = self._obs2[:B], self._obs2[B:]
+        self._eps_flat, self._eps_now = self._eps.view(2 * B, A), self._eps[0]
+        self._g_pi_mean, self._g_pi_std = self._g_pi[0][:, :A], self._g_pi[0][:, A:]
+        self._q_out = self._run_q.acts[-1].squeeze(2)  # [2, B], also what _run_qt.forward writes
+        self._q_gx_act = self._run_q.gx[:, O:]
+        actors = [self._run_pi] + ([self._run_bc] if hasattr(self, "_run_bc") else [])
+        self._actor_out = {id(r): (r.acts[-1][0][:, :A], r.acts[-1][0][:, A:]) for r in actors}  # (mean, raw)
+        if self.method == "gail_sac":
+            xd, gd = self._xd, self._gd[0, :, 0]
+            self._xd_parts = (xd[:B, :O], xd[:B, O:], xd[B:, :O], xd[B:, O:])
+            self._gd_human, self._gd_agent = gd[:B], gd[B:]
+            self._d_logits = self._run_d.acts[-1][0, :, 0]
+            self._d_pi_logit = self._run_d_pi.acts[-1][0, :, 0]
 
     def _alloc_batch(self):
         """A preallocated packed-row sample buffer and torch views of its fields: zero-copy on the CPU;
@@ -619,7 +640,8 @@ class Learner:
         cfg, B, O = self.config, self.config.batch_size, self.obs_dim
         human, agent = self._sample("human"), self._sample("agent")
         x = self._xd
-        x[:B, :O], x[:B, O:], x[B:, :O], x[B:, O:] = human["obs"], human["action"], agent["obs"], agent["action"]
+        for part, src in zip(self._xd_parts, (human["obs"], human["action"], agent["obs"], agent["action"])):
+            part.copy_(src)
         if cfg.disc_action_clip > 0:
             bound = 1.0 - cfg.disc_action_clip
             x[:, O:].clamp_(-bound, bound)
@@ -635,7 +657,8 @@ class Learner:
             logits, penalty = self._discriminator_grads_autograd(x)
             logs.setdefault("disc/grad_penalty", []).append(penalty)
         else:
-            logits = self._run_d.forward(x)[0, :, 0]
+            self._run_d.forward(x)
+            logits = self._d_logits
         logit_h, logit_a = logits[:B], logits[B:]
         s = self.config.disc_label_smoothing
         loss = discriminator_loss(logit_h, logit_a, s)
@@ -643,8 +666,8 @@ class Learner:
             g = self._gd[0, :, 0]
             if s == 0.0:
                 # d/dl softplus(-l) = -sigmoid(-l);  d/dl softplus(l) = sigmoid(l)
-                torch.sigmoid(-logit_h, out=g[:B]).mul_(-1.0 / B)
-                torch.sigmoid(logit_a, out=g[B:]).mul_(1.0 / B)
+                torch.sigmoid(-logit_h, out=self._gd_human).mul_(-1.0 / B)
+                torch.sigmoid(logit_a, out=self._gd_agent).mul_(1.0 / B)
             else:
                 # d/dl BCE(l, t) = sigmoid(l) − t, with t = 1 − s (human) and s (agent)
                 torch.sigmoid(logits, out=g)
@@ -725,9 +748,8 @@ class Learner:
 
     def _policy_forward(self, runner: StackRunner, obs: torch.Tensor, eps: torch.Tensor):
         """Squashed-Gaussian sample from the actor runner; returns (a, logp, std, raw log-std)."""
-        A = self.act_dim
-        out = runner.forward(obs)[0]
-        mean, raw = out[:, :A], out[:, A:]
+        runner.forward(obs)
+        mean, raw = self._actor_out[id(runner)]
         log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
         std = log_std.exp()
         a, logp = squashed_gaussian(mean, log_std, eps, std)
@@ -745,17 +767,22 @@ class Learner:
 
         # The actor on [s; s'] in one pass (its weights do not change before the actor step):
         # rows :B give ã ~ π(·|s) for the actor loss, rows B: give a' ~ π(·|s') for the target.
-        self._obs2[:B], self._obs2[B:] = obs, next_obs
-        a2, logp2, std2, raw2 = self._policy_forward(self._run_pi, self._obs2, eps.view(2 * B, A))
+        self._obs2_now.copy_(obs)
+        self._obs2_next.copy_(next_obs)
+        a2, logp2, std2, raw2 = self._policy_forward(self._run_pi, self._obs2, self._eps_flat)
         a_pi, logp_pi, std, raw = a2[:B], logp2[:B], std2[:B], raw2[:B]
         a_next, logp_next = a2[B:], logp2[B:]
 
         # Critic (Eq. 3 / 11): y = r + γ(1 − term)(min_i Q̄_i(s', a') − α log π(a'|s')).
-        x[:, :O], x[:, O:] = next_obs, a_next
-        q_next = self._run_qt.forward(x).squeeze(2).amin(0)
+        self._x_obs.copy_(next_obs)
+        self._x_act.copy_(a_next)
+        self._run_qt.forward(x)
+        q_next = self._q_out.amin(0)
         y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
-        x[:, :O], x[:, O:] = obs, action
-        q = self._run_q.forward(x).squeeze(2)  # [2, B]
+        self._x_obs.copy_(obs)
+        self._x_act.copy_(action)
+        self._run_q.forward(x)
+        q = self._q_out  # [2, B]; the next forward of the critic overwrites it (q/mean below reads that)
         diff = q - y
         loss_q = 0.5 * diff.square().mean(-1).sum()
         diff.mul_(1.0 / B)  # dJ_Q/dQ_i = (Q_i − y) / B
@@ -763,12 +790,13 @@ class Learner:
         self._steppers["critic_opt"].step()
 
         # Actor (Eq. 4, 9 or 12) against the updated critic, and the temperature.
-        x[:, O:] = a_pi  # x[:, :O] still holds obs
-        q_all = self._run_q.forward(x).squeeze(2)  # [2, B]
-        q_pi, which = q_all.min(0)
+        self._x_act.copy_(a_pi)  # x[:, :O] still holds obs
+        self._run_q.forward(x)
+        q_pi, which = self._q_out.min(0)
         loss_pi = (alpha * logp_pi - q_pi).mean()
         # dL/dQ_min = −1/B, routed to whichever twin is the minimum.
-        g_a = self._run_q.input_grad_routed(which, -1.0 / B)[:, O:]
+        self._run_q.input_grad_routed(which, -1.0 / B)
+        g_a = self._q_gx_act
         if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "all":
             xd, inside = x, None
             if cfg.disc_action_clip > 0:  # D sees ã clipped too; no gradient where the clip binds
@@ -776,7 +804,8 @@ class Learner:
                 xd = x.clone()
                 xd[:, O:].clamp_(-bound, bound)
                 inside = (a_pi.abs() <= bound).to(a_pi.dtype)
-            logit_pi = self._run_d_pi.forward(xd)[0, :, 0]
+            self._run_d_pi.forward(xd)
+            logit_pi = self._d_pi_logit
             loss_im = gail_imitation_loss(logit_pi, cfg.omega)
             # d/dl [−ω/B · log sigmoid(l)] = −ω/B · sigmoid(−l)
             g_l = torch.sigmoid(-logit_pi).mul_(-cfg.omega / B).view(1, B, 1)
@@ -787,9 +816,8 @@ class Learner:
         # Through a = tanh(u), u = mean + σε, with dlogπ/du = 2a, dlogπ/dlogσ = −1 (direct):
         w = alpha / B  # dL/dlogπ per sample
         du = g_a.mul_(1.0 - a_pi.square()).add_(a_pi * (2.0 * w))
-        g = self._g_pi[0]
-        g[:, :A] = du
-        g[:, A:] = (du * std * eps[0] - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
+        self._g_pi_mean.copy_(du)
+        self._g_pi_std.copy_((du * std * self._eps_now - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX)))
         self._run_pi.backward(self._g_pi, rows=slice(0, B))
         if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "human":
             self._gail_term_on_human_states(logs)
