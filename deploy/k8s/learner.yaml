@@ -1,7 +1,7 @@
 # The learner: one replica (it owns the replay buffer, checkpoint and journal on its volume).
 # Scheduled on a GPU node where the cluster has one (preferred, with the usual nvidia.com/gpu
 # taint tolerated), anywhere otherwise. Its torch is the image's (CPU unless built with a CUDA
-# TORCH_INDEX_URL) and it trains on the CPU: the learner has no device option yet.
+# TORCH_INDEX_URL) and it trains on the CPU unless PROCTOR_DEVICE=cuda is set (needs a CUDA torch).
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
