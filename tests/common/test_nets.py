@@ -84,3 +84,43 @@ def test_polyak_update_hand_computation():
     polyak_update(target, source, 0.25)
     np.testing.assert_allclose(target[0].numpy(), [1.5, 1.0])
     np.testing.assert_allclose(target[1].numpy(), [[2.5]])
+
+
+# --- StackRunner: the hand-written passes against autograd ---
+
+
+@pytest.mark.parametrize("n,out_dim", [(1, 1), (2, 1), (1, 4), (2, 3)])
+def test_stack_runner_backward_matches_autograd_with_and_without_rows(n, out_dim):
+    """Weight and input gradients of the runner equal autograd's, on all rows and on a row slice
+    (its cached views), including width-1 outputs, whose input gradient is an outer product."""
+    from common.nets import DenseStack, StackRunner, attach_grads
+
+    torch.manual_seed(0)
+    stack = DenseStack(5, (7, 6), out_dim, n)
+    attach_grads(stack)
+    runner = StackRunner(stack, 12)
+    params = list(stack.parameters())
+    x = torch.randn(12, 5)
+    g_out = torch.randn(n, 12, out_dim)
+    for rows in (None, slice(0, 8), None, slice(0, 8)):  # twice each: the second use reads the cache
+        sl = slice(None) if rows is None else rows
+        with torch.no_grad():
+            runner.forward(x)
+            gx = runner.backward(g_out[:, sl], input_grad=True, rows=rows).clone()
+        ours = [p.grad.clone() for p in params]
+        xr = x[sl].clone().requires_grad_(True)
+        expected = torch.autograd.grad((stack(xr) * g_out[:, sl]).sum(), [xr, *params])
+        torch.testing.assert_close(gx, expected[0], rtol=1e-5, atol=1e-6)
+        for got, want in zip(ours, expected[1:]):
+            torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_stack_runner_weight_grads_need_attached_buffers():
+    from common.nets import DenseStack, StackRunner
+
+    stack = DenseStack(3, (4,), 1)
+    runner = StackRunner(stack, 2)
+    with torch.no_grad():
+        runner.forward(torch.randn(2, 3))
+        with pytest.raises(RuntimeError, match="attach_grads"):
+            runner.backward(torch.ones(1, 2, 1))
