@@ -114,8 +114,12 @@ def cmd_secure_init(args) -> int:
 def cmd_bench_learner(args) -> int:
     from proctor.bench_learner import bench_learner
 
-    result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds,
-                           device=args.device)
+    try:
+        result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds,
+                               device=args.device)
+    except ValueError as exc:  # e.g. --device cuda on a machine without CUDA
+        print(f"[bench learner] {exc}", file=sys.stderr)
+        return 2
     _emit({"bench": "learner", **result}, args.json)
     return 0
 

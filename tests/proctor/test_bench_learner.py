@@ -30,7 +30,7 @@ def test_cli_json_reports_the_device():
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 def test_cli_cuda_without_cuda_fails_naming_the_device():
     done = run_cli(*TINY, "--no-sb3", "--device", "cuda")
-    assert done.returncode != 0
+    assert done.returncode == 2 and "Traceback" not in done.stderr
     assert "device is 'cuda'" in done.stderr and "torch.cuda.is_available() is False" in done.stderr
 
 
