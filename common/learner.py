@@ -38,7 +38,7 @@ Gaussian, min of the twins, losses) are written out below. On a small CPU this i
 The loss functions below are the definitions; tests check the hand-written gradients against
 autograd on them and on the `nn.Module` networks.
 
-Actions live in the normalised box [-1, 1]^act_dim. Only torch and numpy are imported here; the
+Actions live in the normalised box [-1, 1]^act_dim. Only torch, numpy and the task spec's names are imported here; the
 Zenoh service shell converts messages to the dict-of-arrays batches `ingest` takes.
 """
 from __future__ import annotations
@@ -55,8 +55,7 @@ import torch.nn.functional as F
 from common.nets import (LOG_STD_MAX, LOG_STD_MIN, Actor, Discriminator, StackRunner, TwinCritic, attach_grads,
                          polyak_update, squashed_gaussian)
 from common.replay import FIELDS, OPTIONAL_FIELDS, DualReplay
-
-METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
+from common.tasks import GAIL_FORMS, METHODS  # the task spec's names (a light module)
 REQUIRED_FIELDS = tuple(k for k in FIELDS if k not in OPTIONAL_FIELDS)
 _FLOAT_FIELDS = ("obs", "action", "reward", "next_obs")
 _BOOL_FIELDS = ("terminated", "truncated", "human")
@@ -131,6 +130,9 @@ class LearnerConfig:
     human_share: float | None = None
     """share of R_E transitions in each SAC batch (critic and actor), the rest from R_A (RLPD's
     symmetric sampling is 0.5); taken only while both hold data; None: uniform over R = R_A ∪ R_E"""
+    gail_form: str = "paper"
+    """which GAIL-SAC (method gail_sac) of GAIL_FORMS: paper is Eq. 10-12 exactly; alpha_cap bounds
+    α ≤ 0.2 (log_alpha_max). A field the form sets but that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1
@@ -145,7 +147,7 @@ class LearnerConfig:
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
-        problems = []
+        problems = self._apply_gail_form()
         if self.method not in METHODS:
             problems.append(f"method must be one of {METHODS}, got {self.method!r}")
         if not 0.0 <= self.gamma <= 1.0:
@@ -167,6 +169,17 @@ class LearnerConfig:
             problems.append(f"hidden must be non-empty positive widths, got {self.hidden}")
         if problems:
             raise ValueError("invalid LearnerConfig: " + "; ".join(problems))
+
+    def _apply_gail_form(self) -> list[str]:
+        """Set the fields of the GAIL-SAC form (gail_sac only) that are still at their defaults."""
+        if self.gail_form not in GAIL_FORMS:
+            return [f"gail_form must be one of {sorted(GAIL_FORMS)}, got {self.gail_form!r}"]
+        if self.method == "gail_sac":
+            defaults = {f.name: f.default for f in dataclasses.fields(self)}
+            for name, value in GAIL_FORMS[self.gail_form].items():
+                if getattr(self, name) == defaults[name]:
+                    setattr(self, name, value)
+        return []
 
     def _variant_problems(self) -> list[str]:
         """Range checks of the ablation knobs (discriminator, temperature, batch composition)."""

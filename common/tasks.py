@@ -13,11 +13,20 @@ full demonstration, evaluation every 1,000 steps over 100 episodes.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 #: The learning methods (common.learner): plain SAC and the three human-guided ones.
 METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
+
+#: The named forms of GAIL-SAC (method gail_sac): the LearnerConfig fields each one sets. "paper" is
+#: Eq. 10-12 exactly (ω = 4, D trained before every update, α auto-tuned without bound); the others
+#: are outcomes of the GAIL-SAC study (results/ablations/, where each is a variant of the same name).
+GAIL_FORMS: dict[str, dict] = {
+    "paper": {},
+    "alpha_cap": {"log_alpha_max": math.log(0.2)},  # α ≤ 0.2: the temperature cannot run away
+}
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an
 #: actor a person drives or watches, and the logical clock of the serial and lock-step topologies

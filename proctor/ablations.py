@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.tasks import GAIL_FORMS
+
 TASKS = ("active_track", "gauze_retrieve")
 SEEDS = (0, 1, 2)
 
@@ -55,7 +57,7 @@ class Variant:
     method: str = "gail_sac"
 
 
-_ALPHA_CAP = math.log(0.2)
+_ALPHA_CAP = GAIL_FORMS["alpha_cap"]["log_alpha_max"]  # log 0.2, the alpha_cap form of GAIL-SAC
 _SCHEDULE = dict(disc_every_env_steps=100, disc_steps=10)  # 1 D step per 10 env steps, in bursts
 
 VARIANTS: dict[str, Variant] = {
@@ -79,7 +81,7 @@ VARIANTS: dict[str, Variant] = {
                                  "take it on an R_E batch instead of s ~ R.", dict(gail_states="human")),
     "alpha_cap": Variant("α runs away (3.6 at 10,000 steps) because the imitation term holds the entropy below "
                          "its target; bounding α ≤ 0.2 keeps the soft Q near the reward's scale.",
-                         dict(log_alpha_max=_ALPHA_CAP)),
+                         dict(GAIL_FORMS["alpha_cap"])),
     "human_share": Variant("Human data is ~5 % of a SAC batch; RLPD's symmetric sampling (50 % from R_E) makes "
                            "the critic learn the operator's actions' values.", dict(human_share=0.5)),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "

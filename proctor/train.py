@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.config import Option
-from common.tasks import METHODS, TASK_NAMES
+from common.tasks import GAIL_FORMS, METHODS, TASK_NAMES
 from common.evaluation import read_metrics, write_metrics
 from services.learner.core import LearnerServiceConfig
 
@@ -65,6 +65,8 @@ class TrainConfig:
     """default runs/{task}-{method}-b{budget}-s{seed}"""
     device: str | None = None
     """the learner's torch device, cpu or cuda (LearnerConfig.device; none: cpu); a run may resume on another"""
+    gail_form: str | None = None
+    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap; none: LearnerConfig's)"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, lr, omega, ...)"""
 
@@ -98,7 +100,8 @@ class TrainConfig:
                             eval_episode_steps=c.eval_episode_steps, utd=c.updates_per_step,
                             learning_starts=c.learning_starts, weights_every=c.weights_every,
                             operator_noise=c.operator_noise, operator_delay=c.operator_delay, run_dir=c.run_dir,
-                            learner={**({"device": c.device} if c.device else {}), **c.learner})
+                            learner={**({"device": c.device} if c.device else {}),
+                                     **({"gail_form": c.gail_form} if c.gail_form else {}), **c.learner})
 
 
 #: the `proctor train` flags (common/config.py); `learner` overrides come from --batch-size
@@ -106,7 +109,8 @@ TRAIN_OPTIONS = tuple(Option(name, choices=choices) for name, choices in (
     ("task", TASK_NAMES), ("method", METHODS), ("steps", None), ("seed", None), ("budget", None),
     ("demo_steps", None), ("eval_every", None), ("eval_episodes", None), ("eval_episode_steps", None),
     ("updates_per_step", None), ("learning_starts", None), ("weights_every", None), ("checkpoint_every", None),
-    ("operator_noise", None), ("operator_delay", None), ("run_dir", None), ("device", None)))
+    ("operator_noise", None), ("operator_delay", None), ("run_dir", None), ("device", None),
+    ("gail_form", tuple(GAIL_FORMS))))
 
 
 def cell_name(cfg: TrainConfig) -> str:

@@ -35,7 +35,7 @@ from pathlib import Path
 import yaml
 
 from common.config import Option, add_options, option_values
-from common.tasks import CONTROL_PERIOD, METHODS, TASK_NAMES
+from common.tasks import CONTROL_PERIOD, GAIL_FORMS, METHODS, TASK_NAMES
 
 ROUTER_IMAGE = "eclipse/zenoh"
 _VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
@@ -99,6 +99,9 @@ class UpConfig:
     """HOST:PORT: also run the compose file's dashboard service there (the web page; none: no dashboard)"""
     device: str | None = None
     """the learner's torch device, cpu or cuda (passed as PROCTOR_DEVICE; none: $PROCTOR_DEVICE or cpu)"""
+    gail_form: str | None = None
+    """which GAIL-SAC the learner runs: paper or alpha_cap (passed as PROCTOR_GAIL_FORM; none:
+    $PROCTOR_GAIL_FORM or LearnerConfig's)"""
 
 
 def interpolate(value: str, env: dict) -> str:
@@ -263,6 +266,8 @@ def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
         variables["PROCTOR_DASHBOARD"] = cfg.dashboard
     if cfg.device:
         variables["PROCTOR_DEVICE"] = cfg.device
+    if cfg.gail_form:
+        variables["PROCTOR_GAIL_FORM"] = cfg.gail_form
     return variables
 
 
@@ -532,7 +537,7 @@ UP_OPTIONS = (
     Option("run_dir"), Option("tls"), Option("insecure"), Option("control_period", env="PROCTOR_CONTROL_PERIOD"),
     Option("frames", env="PROCTOR_FRAMES"), Option("max_restarts"), Option("restart_window_s", flag="--restart-window"),
     Option("verbose"),
-    Option("dashboard"), Option("device"),
+    Option("dashboard"), Option("device"), Option("gail_form", choices=tuple(GAIL_FORMS)),
 )
 
 

@@ -103,6 +103,8 @@ class LearnerServiceConfig:
     device: str | None = None
     """torch device of the learning core: cpu, or cuda (cuda:N) on a GPU node (LearnerConfig.device);
     none: LearnerConfig's (cpu)"""
+    gail_form: str | None = None
+    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap); none: LearnerConfig's"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, hidden, lr, omega, buffer_capacity, ...)"""
 
@@ -144,7 +146,8 @@ class LearnerServiceConfig:
         from common.learner import LearnerConfig
 
         return LearnerConfig(**{"method": self.method, "seed": self.seed, "learning_starts": self.learning_starts,
-                                **({"device": self.device} if self.device else {}), **self.learner})
+                                **({"device": self.device} if self.device else {}),
+                                **({"gail_form": self.gail_form} if self.gail_form else {}), **self.learner})
 
 
 def task_dims(task: str) -> tuple[int, int]:

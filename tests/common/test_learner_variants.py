@@ -407,3 +407,34 @@ def _leaves(tree):
             yield from _leaves(v)
     else:
         yield tree
+
+
+def test_gail_forms_set_their_fields_for_gail_sac_only():
+    import dataclasses
+
+    from common.tasks import GAIL_FORMS
+
+    assert GAIL_FORMS["paper"] == {}  # Eq. 10-12 as written: LearnerConfig's own defaults
+    capped = LearnerConfig(method="gail_sac", gail_form="alpha_cap")
+    assert capped.log_alpha_max == pytest.approx(math.log(0.2))
+    assert LearnerConfig(method="ia_sac", gail_form="alpha_cap").log_alpha_max is None
+    assert LearnerConfig(method="gail_sac", gail_form="alpha_cap", log_alpha_max=-1.0).log_alpha_max == -1.0
+    assert LearnerConfig(method="gail_sac", gail_form="paper").log_alpha_max is None
+    # the checkpointed config (asdict) rebuilds the same config
+    assert LearnerConfig(**dataclasses.asdict(capped)) == capped
+    with pytest.raises(ValueError, match="gail_form must be one of"):
+        LearnerConfig(gail_form="gail_plus")
+
+
+def test_a_gail_form_is_the_same_run_as_its_fields():
+    from common.learner import weights_sha256
+
+    def digest(**kw):
+        learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", init_alpha=5.0, **{**SMALL, **kw}))
+        learner.ingest(transitions(200, human_fraction=0.3, seed=1))
+        learner.update(30)
+        return weights_sha256(learner.weights()), float(learner.log_alpha)
+
+    capped = digest(gail_form="alpha_cap")
+    assert capped == digest(log_alpha_max=math.log(0.2))
+    assert capped[1] <= math.log(0.2) + 1e-6 and capped != digest()  # init α 5 is held at 0.2 by the cap

@@ -1,6 +1,7 @@
 """`proctor experiment ablations`: variants, cells, a real short cell end to end, aggregation."""
 import dataclasses
 import json
+import re
 import math
 
 import pytest
@@ -45,7 +46,7 @@ def test_a_real_short_cell_writes_its_result_and_is_not_run_again(tmp_path):
     status = run_cell(cell, str(tmp_path / "runs"), str(out_dir / "combo-active_track-s0.json"), None, cfg=cfg)
     assert status == {"cell": "combo-active_track-s0", "complete": True}
     record = json.loads((out_dir / "combo-active_track-s0.json").read_text())
-    assert len(record["commit"]) == 40 and record["variant"]["learner"]["human_share"] == 0.5
+    assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", record["commit"]) and record["variant"]["learner"]["human_share"] == 0.5
     assert [r["env_steps"] for r in record["rows"]] == [150, 300]
     last = record["rows"][-1]
     assert last["alpha"] <= 0.2 + 1e-6  # the variant's α cap is in effect in the real run

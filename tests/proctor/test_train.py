@@ -81,3 +81,14 @@ def test_gauze_retrieve_starts_with_the_demonstration(tmp_path):
     from common.learner import Learner  # noqa: F401  (the replay holds demo + budgeted human steps)
     rows = out["rows"]
     assert rows[-1]["human_buffer"] == out["demo_steps"] + out["human_steps"]
+
+
+def test_the_gail_form_flag_reaches_the_learner_of_the_serial_topology():
+    from common.config import option_values
+    from proctor.cli import build_parser
+    from proctor.train import TRAIN_OPTIONS, TrainConfig
+
+    args = build_parser().parse_args(["train", "--method", "gail_sac", "--gail-form", "alpha_cap", "--steps", "10"])
+    cfg = TrainConfig(**option_values(args, TRAIN_OPTIONS))
+    assert cfg.serial_config().learner == {"gail_form": "alpha_cap"}
+    assert TrainConfig(**option_values(build_parser().parse_args(["train"]), TRAIN_OPTIONS)).serial_config().learner == {}

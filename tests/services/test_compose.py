@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from services.run import SERVICE_COMMANDS
-from services.up import UpConfig, interpolate, load_services
+from common.tasks import GAIL_FORMS
+from services.up import UpConfig, compose_variables, interpolate, load_services
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,12 +53,14 @@ def parsed_service(name: str, services: dict, monkeypatch):
 
 def test_compose_defaults_are_the_codes(monkeypatch):
     """With no variables set, every service runs the task spec's protocol: compose spells no default of its own."""
+    from common.learner import LearnerConfig
     from common.tasks import task_spec
 
     services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=1), {})
     spec = task_spec("active_track")
     learner = parsed_service("learner", services, monkeypatch)
     assert (learner.task, learner.method, learner.steps, learner.seed) == ("active_track", "gail_sac", spec.steps, 0)
+    assert learner.learner_config().gail_form == LearnerConfig().gail_form  # the learner core's default form
     supervisor = parsed_service("supervisor", services, monkeypatch)
     assert (supervisor.budget, supervisor.total_steps, supervisor.demo_steps) == (spec.budget, spec.steps, spec.demo_steps)
     assert parsed_service("evaluator", services, monkeypatch).until_env_steps == spec.steps
@@ -83,6 +86,12 @@ def test_compose_variables_reach_every_service(monkeypatch):
         ("actor-1", "gauze_retrieve", 7, 0.0, False)
     services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=1), {**env, "PROCTOR_METHOD": "sac"})
     assert parsed_service("supervisor", services, monkeypatch).budget == 0
+    for form in GAIL_FORMS:  # which GAIL-SAC reaches the learner, from a variable or from `proctor up --gail-form`
+        services = load_services(UpConfig(compose=str(ROOT / "compose.yaml"), actors=1),
+                                 {**env, "PROCTOR_METHOD": "gail_sac", "PROCTOR_GAIL_FORM": form})
+        assert parsed_service("learner", services, monkeypatch).learner_config().gail_form == form
+        cfg = UpConfig(compose=str(ROOT / "compose.yaml"), actors=1, gail_form=form)
+        assert compose_variables(cfg, ROOT)["PROCTOR_GAIL_FORM"] == form
 
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (Debian's package) not installed")
