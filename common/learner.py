@@ -124,6 +124,10 @@ class LearnerConfig:
     """lower bound of log α after each temperature step; None: unbounded"""
     log_alpha_max: float | None = None
     """upper bound of log α after each temperature step (bounds α's run-away); None: unbounded"""
+    gail_action: str = "sample"
+    """action the GAIL term scores: "sample" is ã ~ π(·|s) reparameterised (Eq. 12), so −log D's
+    gradient reaches σ too; "mean" is the deterministic tanh(μ(s)), as Eq. 9's π(s) in IA-SAC's BC
+    term, so it reaches μ only and σ is left to the entropy term"""
     gail_states: str = "all"
     """states the GAIL term is averaged over: "all" is s ~ R (Eq. 12), "human" a separate R_E batch
     (states the operator labelled; D has no human action to compare with on agent-only states)"""
@@ -200,6 +204,8 @@ class LearnerConfig:
         lo, hi = self.log_alpha_min, self.log_alpha_max
         if lo is not None and hi is not None and not lo <= hi:
             problems.append(f"log_alpha_min {lo} must be <= log_alpha_max {hi}")
+        if self.gail_action not in ("sample", "mean"):
+            problems.append(f"gail_action must be 'sample' or 'mean', got {self.gail_action!r}")
         if self.gail_states not in ("all", "human"):
             problems.append(f"gail_states must be 'all' or 'human', got {self.gail_states!r}")
         if self.human_share is not None and not 0.0 < self.human_share < 1.0:
@@ -724,6 +730,8 @@ class Learner:
         human = self._sample("human")
         eps = self._eps_e.normal_(generator=self._gen)
         a, _, std, raw = self._policy_forward(self._run_bc, human["obs"], eps)
+        if cfg.gail_action == "mean":
+            a = torch.tanh(self._actor_out[id(self._run_bc)][0])
         x = self._xe
         x[:, :O], x[:, O:] = human["obs"], a
         inside = None
@@ -740,7 +748,10 @@ class Learner:
         du = g_a * (1.0 - a.square())  # through a = tanh(u), u = mean + σε (no log π term here)
         g = self._g_bc[0]
         g[:, :A] = du
-        g[:, A:] = du * std * eps * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
+        if cfg.gail_action == "mean":  # tanh(μ) does not depend on σ
+            g[:, A:] = 0.0
+        else:
+            g[:, A:] = du * std * eps * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
         self._run_bc.backward(self._g_bc, accumulate=True)
         logs.setdefault("loss/imitation", []).append(loss_im)
         logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit).mean())
@@ -810,26 +821,36 @@ class Learner:
         # dL/dQ_min = −1/B, routed to whichever twin is the minimum.
         self._run_q.input_grad_routed(which, -1.0 / B)
         g_a = self._q_gx_act
+        g_mean = None  # the GAIL term's gradient on μ when it scores the mean action
         if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "all":
+            if cfg.gail_action == "mean":
+                mean_pi = torch.tanh(self._actor_out[id(self._run_pi)][0][:B])
+                x = x.clone()
+                x[:, O:] = mean_pi
             xd, inside = x, None
             if cfg.disc_action_clip > 0:  # D sees ã clipped too; no gradient where the clip binds
                 bound = 1.0 - cfg.disc_action_clip
                 xd = x.clone()
                 xd[:, O:].clamp_(-bound, bound)
-                inside = (a_pi.abs() <= bound).to(a_pi.dtype)
+                inside = ((x[:, O:]).abs() <= bound).to(a_pi.dtype)
             self._run_d_pi.forward(xd)
             logit_pi = self._d_pi_logit
             loss_im = gail_imitation_loss(logit_pi, cfg.omega)
             # d/dl [−ω/B · log sigmoid(l)] = −ω/B · sigmoid(−l)
             g_l = torch.sigmoid(-logit_pi).mul_(-cfg.omega / B).view(1, B, 1)
             g_d = self._run_d_pi.backward(g_l, weight_grads=False, input_grad=True)[:, O:]
-            g_a += g_d if inside is None else g_d * inside
+            if inside is not None:
+                g_d = g_d * inside
+            if cfg.gail_action == "mean":  # through tanh(μ) to μ only
+                g_mean = g_d * (1.0 - mean_pi.square())
+            else:
+                g_a += g_d
             logs.setdefault("loss/imitation", []).append(loss_im)
             logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit_pi).mean())
         # Through a = tanh(u), u = mean + σε, with dlogπ/du = 2a, dlogπ/dlogσ = −1 (direct):
         w = alpha / B  # dL/dlogπ per sample
         du = g_a.mul_(1.0 - a_pi.square()).add_(a_pi * (2.0 * w))
-        self._g_pi_mean.copy_(du)
+        self._g_pi_mean.copy_(du if g_mean is None else du + g_mean)
         self._g_pi_std.copy_((du * std * self._eps_now - w) * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX)))
         self._run_pi.backward(self._g_pi, rows=slice(0, B))
         if self.method == "gail_sac" and self.disc_updates > 0 and cfg.gail_states == "human":

@@ -79,6 +79,11 @@ VARIANTS: dict[str, Variant] = {
     "gail_human_states": Variant("The GAIL term is large on agent-visited states, where no action is human to D (probe "
                                  "in notes.md: D(s, ã) 0.93 on R_E states, 0.28 on R_A states, which are 90 % of R); "
                                  "take it on an R_E batch instead of s ~ R.", dict(gail_states="human")),
+    "gail_mean_action": Variant("The entropy collapses the moment D starts, in every run (notes.md): Eq. 12 scores "
+                                "the sampled ã = tanh(μ + σε), so −log D's reparameterised gradient pulls σ down where "
+                                "D is sharp around the operator's actions; scoring the deterministic tanh(μ(s)) instead, "
+                                "as IA-SAC's BC term does (Eq. 9's π(s)), leaves σ to the entropy term.",
+                                dict(gail_action="mean")),
     "alpha_cap": Variant("α runs away (3.6 at 10,000 steps) because the imitation term holds the entropy below "
                          "its target; bounding α ≤ 0.2 keeps the soft Q near the reward's scale.",
                          dict(GAIL_FORMS["alpha_cap"])),

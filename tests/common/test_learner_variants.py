@@ -438,3 +438,31 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
     capped = digest(gail_form="alpha_cap")
     assert capped == digest(log_alpha_max=math.log(0.2))
     assert capped[1] <= math.log(0.2) + 1e-6 and capped != digest()  # init α 5 is held at 0.2 by the cap
+
+
+def _one_gail_update(**kw) -> Learner:
+    learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 8, **kw}))
+    learner.ingest(transitions(200, human_fraction=0.3, seed=1))
+    learner.update(1)
+    assert learner.disc_updates == 1  # the GAIL term was in this update
+    return learner
+
+
+@pytest.mark.parametrize("states", ["all", "human"])
+def test_the_gail_term_at_the_mean_action_reaches_mu_but_not_sigma(states):
+    """gail_action="mean": −ω log D(s, tanh μ(s)) moves μ only; the log-σ gradient is the SAC terms' alone."""
+    def grads(learner):
+        out = getattr(learner, "_g_pi" if states == "all" else "_g_bc")[0]
+        return out[:, :ACT].clone(), out[:, ACT:].clone()
+
+    mean_4, std_4 = grads(_one_gail_update(gail_action="mean", gail_states=states, omega=4.0))
+    mean_0, std_0 = grads(_one_gail_update(gail_action="mean", gail_states=states, omega=0.0))
+    assert torch.equal(std_4, std_0) and not torch.equal(mean_4, mean_0)
+    sample_4 = grads(_one_gail_update(gail_action="sample", gail_states=states, omega=4.0))
+    sample_0 = grads(_one_gail_update(gail_action="sample", gail_states=states, omega=0.0))
+    assert not torch.equal(sample_4[1], sample_0[1])  # Eq. 12's sampled ã: the term pulls on σ
+
+
+def test_gail_action_is_checked():
+    with pytest.raises(ValueError, match="gail_action must be"):
+        LearnerConfig(gail_action="mode")
