@@ -26,6 +26,7 @@ METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
 GAIL_FORMS: dict[str, dict] = {
     "paper": {},
     "alpha_cap": {"log_alpha_max": math.log(0.2)},  # α ≤ 0.2: the temperature cannot run away
+    "human_share": {"human_share": 0.5},  # half of each SAC batch from R_E (RLPD's symmetric sampling)
 }
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an

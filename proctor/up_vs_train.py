@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def git_commit() -> str:
     """The running code's commit, short, with "-dirty" when it has uncommitted changes."""
-    from proctor.experiments import git_commit as full_commit
+    from proctor.cells import git_commit as full_commit
 
     sha = full_commit()
     return sha if sha == "unknown" else sha[:7] + ("-dirty" if sha.endswith("-dirty") else "")
@@ -61,7 +61,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     if topology == "train":
         import dataclasses
 
-        from proctor.experiments import up_vs_train_config
+        from proctor.cells import up_vs_train_config
         from proctor.train import run_training
 
         cfg = up_vs_train_config({"method": method, "seed": seed, "task": TASK, "steps": steps})

@@ -104,7 +104,7 @@ class LearnerServiceConfig:
     """torch device of the learning core: cpu, or cuda (cuda:N) on a GPU node (LearnerConfig.device);
     none: LearnerConfig's (cpu)"""
     gail_form: str | None = None
-    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap); none: LearnerConfig's"""
+    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap, human_share); none: LearnerConfig's"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, hidden, lr, omega, buffer_capacity, ...)"""
 

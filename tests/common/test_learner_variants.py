@@ -435,9 +435,14 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
         learner.update(30)
         return weights_sha256(learner.weights()), float(learner.log_alpha)
 
+    from common.tasks import GAIL_FORMS
+
     capped = digest(gail_form="alpha_cap")
     assert capped == digest(log_alpha_max=math.log(0.2))
     assert capped[1] <= math.log(0.2) + 1e-6 and capped != digest()  # init α 5 is held at 0.2 by the cap
+    for form, fields in GAIL_FORMS.items():  # every form is the run of its fields, and only paper is the default's
+        assert digest(gail_form=form) == digest(**fields)
+        assert (digest(gail_form=form) == digest()) == (form == "paper")
 
 
 def _one_gail_update(**kw) -> Learner:

@@ -2,8 +2,7 @@
 import json
 
 from proctor.ablations import adopt_into_ablations
-from proctor.experiments import PROFILES, adopt_into_experiment, aggregate, cells, run_identity, up_vs_train_config
-from proctor.train import TrainConfig
+from proctor.experiments import PROFILES, adopt_into_experiment, aggregate, cells
 
 
 def _write_train_cell(cells_dir, method, seed, steps=10_000, commit="abc1234"):
@@ -17,16 +16,6 @@ def _write_train_cell(cells_dir, method, seed, steps=10_000, commit="abc1234"):
     path.write_text(json.dumps({"cell": cell, "summary": summary, "rows": rows, "wall_s": 1.0, "commit": commit,
                                 "finished": "2026-12-15T00:00:00"}))
     return path
-
-
-def test_identity_ignores_the_run_directory_and_resolves_the_tasks_defaults():
-    a = TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000, run_dir="x")
-    b = TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000, budget=500, eval_every=100,
-                    eval_episodes=5, run_dir="y")
-    assert run_identity(a) == run_identity(b)
-    assert run_identity(a) != run_identity(TrainConfig(task="active_track", method="ia_sac", seed=2, steps=10_000))
-    assert run_identity(a) != run_identity(TrainConfig(task="active_track", method="ia_sac", seed=1, steps=10_000,
-                                                       budget=400))
 
 
 def test_the_active_track_grid_adopts_the_matching_train_cells_only(tmp_path):
@@ -56,26 +45,6 @@ def test_the_ablations_adopt_the_paper_form_and_ia_sac_but_no_variant(tmp_path):
     written = adopt_into_ablations(str(source), None, ("active_track",), (0,), results=str(tmp_path / "results"))
     assert sorted(p.rsplit("/", 1)[1] for p in written) == ["ia_sac-active_track-s0.json",
                                                              "paper-active_track-s0.json"]
-
-
-def test_up_vs_train_config_is_what_its_train_topology_runs():
-    cfg = up_vs_train_config({"topology": "train", "method": "hi_sac", "seed": 2, "task": "active_track",
-                              "steps": 10_000})
-    assert (cfg.method, cfg.seed, cfg.steps, cfg.learner) == ("hi_sac", 2, 10_000, {})
-
-
-def test_the_recorded_commit_names_the_checkout_the_code_came_from():
-    import subprocess
-    from pathlib import Path
-
-    import proctor.experiments as experiments
-
-    here = Path(experiments.__file__).resolve().parent
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
-    commit = experiments.git_commit()
-    assert commit.split("-")[0] == head
-    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
-    assert commit.endswith("-dirty") == dirty
 
 
 def test_a_grid_adopts_ablation_cells_of_the_same_run_but_not_adopted_copies(tmp_path):

@@ -350,5 +350,7 @@ def test_closing_the_page_holds_the_actor(deployment, browser):
     # then the station releases it to the agent
     wait_for(lambda: next((s for s in deployment.states if s["seen"] > hold["seen"] and s["mode"] == "agent"), None),
              20, "actor-0 back with the agent")
-    row = wait_for(lambda: (a := deployment.actor()) and a["mode"] == "agent" and a, 10, "/api/state: agent")
-    assert row["lease"] is None
+    # the lease ends when the station releases it or its last renewal expires (up to a lease term later)
+    row = wait_for(lambda: (a := deployment.actor()) and a["mode"] == "agent" and a["lease"] is None and a, 10,
+                   "/api/state: agent, no lease")
+    assert row["mode"] == "agent" and row["lease"] is None

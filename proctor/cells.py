@@ -1,0 +1,96 @@
+"""Finished cells of any experiment: the code that ran them, and reusing a cell that is the same run.
+
+Every experiment (`proctor experiment active-track | gauze-retrieve | up-vs-train | ablations`) keeps
+its finished cells as JSON records with the commit of the code that ran them (`git_commit`). A
+cell's run is a `proctor train` run, so two cells whose resolved configs are equal are one run
+(`run_identity`): `adopt_cells` copies a finished cell of one experiment into another instead of
+running it again.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+from pathlib import Path
+
+from proctor.variants import VARIANTS, train_config
+
+
+def git_commit() -> str:
+    """The commit of the code running now, from the checkout this module was imported from, with
+    "-dirty" when its tracked Python files differ from that commit ("unknown" outside git).
+
+    Run an experiment from a worktree with `python -m proctor.cli …` (cwd first on sys.path): the
+    `.venv/bin/proctor` script imports the editable install's checkout instead."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=here).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return sha + ("-dirty" if dirty else "")
+
+
+def run_identity(cfg) -> dict:
+    """What makes a `proctor train` run what it is: its resolved config without the run directory.
+
+    Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
+    code are the same run: their replay and weight digests agree."""
+    d = dataclasses.asdict(cfg.resolved())
+    d.pop("run_dir")
+    return d
+
+
+def up_vs_train_config(cell: dict):
+    """The `TrainConfig` a `train` cell of `proctor experiment up-vs-train` ran (proctor/up_vs_train.py)."""
+    from proctor.train import TrainConfig
+
+    return TrainConfig(task=cell["task"], method=cell["method"], seed=cell["seed"], steps=cell["steps"])
+
+
+def source_config(record: dict):
+    """The `TrainConfig` a finished cell of any experiment ran, from its record: an up-vs-train `train`
+    cell, an ablation cell (variant × task × seed) or a grid cell (TrainConfig fields); None for
+    cells that are not `proctor train` runs (up-vs-train's `up` topologies)."""
+    from proctor.train import TrainConfig
+
+    cell = record["cell"]
+    if "topology" in cell:
+        return up_vs_train_config(cell) if cell["topology"] == "train" else None
+    if "variant" in cell:
+        return train_config(cell) if cell["variant"] in VARIANTS else None
+    return TrainConfig(**cell)
+
+
+def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
+    """Reuse finished cells of another experiment (the `*.json` under `source`) that are the same run.
+
+    targets: (TrainConfig, result path, record fields) per grid cell. A source cell is taken only
+    when its run's identity equals the target's (`run_identity`); the copy keeps the source's rows,
+    summary and commit, and names the file it came from (`adopted_from`). A cell that is itself
+    adopted is not adopted again (take it from where it came). Returns the paths written."""
+    sources = []
+    for p in sorted(Path(source).glob("*.json")):
+        record = json.loads(p.read_text())
+        cfg = None if "adopted_from" in record else source_config(record)
+        if cfg is not None:
+            sources.append((run_identity(cfg), p, record))
+    written = []
+    for cfg, result_path, fields in targets:
+        if Path(result_path).exists():
+            continue
+        want = run_identity(cfg)
+        match = next(((p, r) for ident, p, r in sources if ident == want), None)
+        if match is None:
+            continue
+        p, r = match
+        record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
+                  "finished": r["finished"], "adopted_from": str(p)}
+        Path(result_path).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(result_path).with_suffix(".tmp")
+        tmp.write_text(json.dumps(record) + "\n")
+        os.replace(tmp, result_path)
+        written.append(str(result_path))
+    return written

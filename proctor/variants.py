@@ -1,0 +1,103 @@
+"""The GAIL-SAC study's variants and protocols (issue 11): what a cell of `proctor experiment ablations` runs.
+
+Data and the `TrainConfig` of a cell only (no running, no aggregation: proctor/ablations.py), so that
+other experiments can tell whether one of their cells is the same run as an ablation cell
+(proctor/cells.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.tasks import GAIL_FORMS
+
+TASKS = ("active_track", "gauze_retrieve")
+SEEDS = (0, 1, 2)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How one task's ablation cells are run."""
+
+    budget: int
+    steps: int
+    eval_every: int
+    eval_episodes: int
+
+
+PROTOCOLS = {
+    "active_track": Protocol(budget=500, steps=10_000, eval_every=100, eval_episodes=5),
+    "gauze_retrieve": Protocol(budget=1_500, steps=40_000, eval_every=1_000, eval_episodes=100),
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named learner variant: the method, its LearnerConfig overrides and the hypothesis it tests."""
+
+    hypothesis: str
+    learner: dict = field(default_factory=dict)
+    method: str = "gail_sac"
+
+
+_ALPHA_CAP = GAIL_FORMS["alpha_cap"]["log_alpha_max"]  # log 0.2, the alpha_cap form of GAIL-SAC
+_SCHEDULE = dict(disc_every_env_steps=100, disc_steps=10)  # 1 D step per 10 env steps, in bursts
+
+VARIANTS: dict[str, Variant] = {
+    "paper": Variant("GAIL-SAC as the paper writes it (Eq. 10-12, ω = 4, D trained before every update): "
+                     "the reference every other variant changes one thing of."),
+    "ia_sac": Variant("IA-SAC on the same code and protocol: the bar GAIL-SAC has to reach.", method="ia_sac"),
+    "d_schedule": Variant("D is trained too often and becomes perfect (accuracy 1.00); Algorithm 1's "
+                          "'train discriminator now' every 100 env steps, 10 steps each (1/10 of paper's D steps).",
+                          dict(_SCHEDULE)),
+    "d_early": Variant("GAIL-SAC is slow to 160 because D (and so the imitation term) waits for R_E to hold a "
+                       "batch (256 human steps, ~1,500-2,000 env steps) while IA-SAC's BC acts from the first human "
+                       "step; D from 32 human transitions.", dict(disc_min_human=32)),
+    "d_open_interval": Variant("D tells human from agent by saturation: the operator's actions sit at ±1, which a "
+                               "tanh policy only reaches as its mean diverges; clip every action D sees to ±0.95.",
+                               dict(disc_action_clip=0.05)),
+    "d_regularised": Variant("An over-confident D gives a saturated, uninformative imitation gradient; "
+                             "label smoothing 0.1 and a gradient penalty (λ = 10, as DAC) keep D smooth.",
+                             dict(disc_label_smoothing=0.1, disc_grad_penalty=10.0)),
+    "gail_human_states": Variant("The GAIL term is large on agent-visited states, where no action is human to D (probe "
+                                 "in notes.md: D(s, ã) 0.93 on R_E states, 0.28 on R_A states, which are 90 % of R); "
+                                 "take it on an R_E batch instead of s ~ R.", dict(gail_states="human")),
+    "gail_mean_action": Variant("The entropy collapses the moment D starts, in every run (notes.md): Eq. 12 scores "
+                                "the sampled ã = tanh(μ + σε), so −log D's reparameterised gradient pulls σ down where "
+                                "D is sharp around the operator's actions; scoring the deterministic tanh(μ(s)) instead, "
+                                "as IA-SAC's BC term does (Eq. 9's π(s)), leaves σ to the entropy term.",
+                                dict(gail_action="mean")),
+    "alpha_cap": Variant("α runs away (3.6 at 10,000 steps) because the imitation term holds the entropy below "
+                         "its target; bounding α ≤ 0.2 keeps the soft Q near the reward's scale.",
+                         dict(GAIL_FORMS["alpha_cap"])),
+    "human_share": Variant("Human data is ~5 % of a SAC batch; RLPD's symmetric sampling (50 % from R_E) makes "
+                           "the critic learn the operator's actions' values.", dict(GAIL_FORMS["human_share"])),
+    "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
+                     "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
+                     dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,
+                          human_share=0.5)),
+    "combo_no_share": Variant("The combination without the batch share: is the share what helps, or D and α?",
+                              dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP)),
+}
+
+def cell_key(variant: str, task: str, seed: int) -> str:
+    return f"{variant}-{task}-s{seed}"
+
+
+def cells(variants=None, tasks=("active_track",), seeds=SEEDS) -> list[dict]:
+    """Every (variant, task, seed) asked for, seed-major (seed 0 of every variant first)."""
+    variants = list(variants or VARIANTS)
+    unknown = [v for v in variants if v not in VARIANTS] + [t for t in tasks if t not in PROTOCOLS]
+    if unknown:
+        raise ValueError(f"unknown variant(s)/task(s) {unknown}; variants: {list(VARIANTS)}, tasks: {list(PROTOCOLS)}")
+    return [dict(variant=v, task=t, seed=int(s)) for s in seeds for t in tasks for v in variants]
+
+
+def train_config(cell: dict, runs: str = "runs"):
+    """The `proctor train` config of a cell."""
+    from proctor.train import TrainConfig
+
+    v, p = VARIANTS[cell["variant"]], PROTOCOLS[cell["task"]]
+    return TrainConfig(task=cell["task"], method=v.method, budget=p.budget, seed=cell["seed"], steps=p.steps,
+                       eval_every=p.eval_every, eval_episodes=p.eval_episodes, learner=dict(v.learner),
+                       run_dir=str(Path(runs) / "ablations" / cell_key(**cell)))
