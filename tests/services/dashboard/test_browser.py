@@ -51,15 +51,16 @@ from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 K = Keys()
 
 
-def wait_for(predicate, timeout: float, what: str, poll: float = 0.05):
-    """The predicate's first truthy value within `timeout` s, else AssertionError naming `what`."""
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.05, detail=None):
+    """The predicate's first truthy value within `timeout` s, else AssertionError naming `what`
+    (and `detail()`, what was last seen, when given)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = predicate()
         if value:
             return value
         time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}" + (f"; {detail()}" if detail else ""))
 
 
 def test_compose(tmp_path: Path) -> Path:
@@ -330,8 +331,16 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     wait_let_go(deployment, time.monotonic(), "the deadman released")
     cmds = int(status.get_attribute("data-cmds"))
     executed = len({s["env_steps"] for s in ours})  # human steps the test saw the actor take
-    human = wait_for(lambda: (h := (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0))
-                     >= executed - 1 and h, 30, f"the learner's human transitions to reach the {executed} seen")
+    last = {}
+
+    def learner_human():
+        last["learner"] = deployment.api_state(auth=True)["learner"] or {}
+        h = last["learner"].get("buffer", {}).get("human", 0)
+        return h >= executed - 1 and h
+
+    # on a loaded machine the learner ingests and reports (learner_stats, every second) late
+    human = wait_for(learner_human, 60, f"the learner's human transitions to reach the {executed} seen",
+                     detail=lambda: f"last learner stats: {last.get('learner')}")
     assert human <= cmds + 1, (human, cmds)  # only the browser station's commands made human transitions
     log = (deployment.run_dir / "supervisor" / "interventions.jsonl").read_text()
     assert '"station": "web-researcher-' in log.replace('":"', '": "')
