@@ -13,6 +13,7 @@ import pytest
 
 from common.transport import TransportConfig, free_tcp_endpoint, open_session
 from services.up import should_restart
+from tests.services.processes import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -34,17 +35,6 @@ def start_up(tmp_path: Path, compose: Path, *flags: str, endpoint: str | None = 
             "--run-dir", str(tmp_path / "run"), "--router", endpoint or free_tcp_endpoint(), *flags]
     return subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHON": sys.executable, "MARK_DIR": str(tmp_path)})
-
-
-def wait_for(predicate, what: str, timeout: float = 60.0):
-    """Poll `predicate` until it returns something truthy (returned), or fail after `timeout` s."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 def read_json(path: Path) -> dict | None:
@@ -122,12 +112,13 @@ def test_sigkilled_service_and_router_come_back_and_pids_json_follows(tmp_path):
     up = start_up(tmp_path, compose, endpoint=endpoint)
     pids_path = tmp_path / "run" / "pids.json"
     try:
-        first = wait_for(lambda: read_json(pids_path), "pids.json")
+        first = wait_for(lambda: read_json(pids_path), "pids.json", timeout=60.0)
         assert first["up"] == up.pid and set(first) == {"up", "router", "sleeper"}
         for name in ("sleeper", "router"):
             t_kill = time.monotonic()
             os.kill(first[name], signal.SIGKILL)
-            pids = wait_for(lambda: (p := read_json(pids_path)) and p[name] != first[name] and p, f"a new {name} pid")
+            pids = wait_for(lambda: (p := read_json(pids_path)) and p[name] != first[name] and p, f"a new {name} pid",
+                            timeout=60.0)
             print(f"{name}: new pid in pids.json {time.monotonic() - t_kill:.2f} s after SIGKILL")
             os.kill(pids[name], 0)  # it runs
         with open_session(TransportConfig(router=endpoint, connect_timeout_ms=20_000)):
@@ -144,7 +135,7 @@ def test_sigkilled_service_and_router_come_back_and_pids_json_follows(tmp_path):
 def test_ctrl_c_stops_everything_and_restarts_nothing(tmp_path):
     compose = compose_file(tmp_path, {"sleeper": ("on-failure", SLEEPER)})
     up = start_up(tmp_path, compose)
-    pids = wait_for(lambda: read_json(tmp_path / "run" / "pids.json"), "pids.json")
+    pids = wait_for(lambda: read_json(tmp_path / "run" / "pids.json"), "pids.json", timeout=60.0)
     up.send_signal(signal.SIGINT)
     out = finish(up)
     assert up.returncode == 130, out
