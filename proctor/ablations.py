@@ -18,14 +18,13 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 
-from proctor.cells import adopt_cells, git_commit
+from proctor.cells import adopt_cells, git_commit, write_record
 from proctor.variants import PROTOCOLS, SEEDS, TASKS, VARIANTS, Protocol, Variant, cell_key, cells, train_config  # noqa: F401
 
 #: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
@@ -56,9 +55,7 @@ def run_cell(cell: dict, runs: str, result_path: str, deadline: float | None, cf
         rows = out.pop("rows")
         record = {"cell": cell, "variant": VARIANTS[cell["variant"]].__dict__ | {"learner": dict(cfg.learner)},
                   "commit": commit, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        tmp = Path(result_path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(record) + "\n")
-        os.replace(tmp, result_path)
+        write_record(result_path, record)
     return {"cell": key, "complete": bool(out.get("complete"))}
 
 

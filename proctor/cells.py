@@ -33,6 +33,15 @@ def git_commit() -> str:
     return sha + ("-dirty" if dirty else "")
 
 
+def write_record(path, record: dict) -> None:
+    """Write a finished cell's JSON record atomically (a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record) + "\n")
+    os.replace(tmp, path)
+
+
 def run_identity(cfg) -> dict:
     """What makes a `proctor train` run what it is: its resolved config without the run directory.
 
@@ -88,9 +97,6 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
         p, r = match
         record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
                   "finished": r["finished"], "adopted_from": str(p)}
-        Path(result_path).parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(result_path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(record) + "\n")
-        os.replace(tmp, result_path)
+        write_record(result_path, record)
         written.append(str(result_path))
     return written

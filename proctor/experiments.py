@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import METHODS
-from proctor.cells import adopt_cells, git_commit
+from proctor.cells import adopt_cells, git_commit, write_record
 
 @dataclass(frozen=True)
 class Profile:
@@ -87,9 +87,7 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None,
         rows = out.pop("rows")
         record = {"cell": cell, "commit": commit, "summary": out, "rows": rows,
                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        tmp = Path(result_path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(record) + "\n")
-        os.replace(tmp, result_path)
+        write_record(result_path, record)
     return {"cell": cell_key(cell), "complete": bool(out.get("complete"))}
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import METHODS
+from proctor.cells import write_record
 
 TASK, STEPS = "active_track", 10_000
 TOPOLOGIES = ("train", "up")
@@ -89,10 +89,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
               "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     path = Path(results) / "up-vs-train" / "cells" / f"{key}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record) + "\n")
-    os.replace(tmp, path)
+    write_record(path, record)
     return key
 
 
