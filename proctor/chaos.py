@@ -8,9 +8,10 @@ undisturbed first (unless `--no-baseline`), then under a seeded fault schedule:
   partition);
 - `--router-restarts R`: SIGKILL of the router, which `proctor up` restarts on the same endpoint.
 
-Faults are spread over the first 60 % of the undisturbed run's wall time (or `--duration-hint`),
-one every `0.6 span / faults` seconds from a few seconds in, and go on until all are done or the
-run ends. A finished undisturbed run of the same settings in the run directory is reused
+Faults are placed by the run's progress, not by the clock, so that a fast machine cannot finish
+the run before the schedule: they are spread over env steps `WARMUP_SHARE` to `SCHEDULE_SHARE` of
+`--steps` (the actors' durable outbox counters, summed), none before `WARMUP_S` seconds, and go on
+until all are done or the run ends. A finished undisturbed run of the same settings in the run directory is reused
 (`undisturbed.json`), so a chaos round can be repeated against one baseline.
 Targets come from `<run-dir>/pids.json`, which `proctor up` keeps current across restarts.
 
@@ -42,9 +43,12 @@ ROOT = Path(__file__).resolve().parents[1]
 MIN_GAP_SAME_S = 15.0
 #: seconds after the start before the first fault (the services are still importing torch)
 WARMUP_S = 8.0
-#: faults are spread over this share of the undisturbed run's wall time (a run can be faster than
-#: its baseline on a machine whose load changed, and faults left when the run ends are not delivered)
+#: faults are spread over env steps WARMUP_SHARE to SCHEDULE_SHARE of the run's steps (the last
+#: share is left for the run to recover and finish)
+WARMUP_SHARE = 0.05
 SCHEDULE_SHARE = 0.6
+#: seconds between two reads of the actors' progress counters
+PROGRESS_POLL_S = 0.5
 
 
 @dataclass
@@ -69,8 +73,6 @@ class ChaosConfig:
     """SIGKILLs of the router (proctor up restarts it on the same endpoint)"""
     baseline: bool = True
     """also run undisturbed with the same seed (the reference for the final return)"""
-    duration_hint: float | None = None
-    """seconds the run takes undisturbed (default: measured by the baseline run, else 240)"""
     run_dir: str | None = None
     """parent of the two runs' directories (default runs/chaos-{task}-s{seed}-{time})"""
     insecure: bool = False
@@ -83,7 +85,8 @@ class ChaosConfig:
 class Fault:
     """One injected fault."""
 
-    at: float
+    at_step: int
+    """delivered once the actors have produced this many env steps in all"""
     kind: str
     """kill, freeze or router"""
     target: str
@@ -91,6 +94,8 @@ class Fault:
     duration: float = 0.0
     done: bool = False
     detail: str = ""
+    not_before: float = 0.0
+    """wall seconds from the start: the earliest delivery (warm-up, or a retry after no target)"""
 
 
 def up_command(cfg: ChaosConfig, run_dir: Path) -> list[str]:
@@ -100,14 +105,28 @@ def up_command(cfg: ChaosConfig, run_dir: Path) -> list[str]:
     return argv + (["--insecure"] if cfg.insecure else [])
 
 
-def plan_faults(cfg: ChaosConfig, span: float, rng: random.Random) -> list[Fault]:
-    """The fault schedule: kinds shuffled, evenly spaced over `span` seconds after the warm-up."""
+def plan_faults(cfg: ChaosConfig, rng: random.Random) -> list[Fault]:
+    """The fault schedule: kinds shuffled, evenly spaced in env steps over the scheduled share of the run."""
     kinds = ["kill"] * cfg.kills + ["freeze"] * cfg.freezes + ["router"] * cfg.router_restarts
     rng.shuffle(kinds)
     if not kinds:
         return []
-    gap = max(1.0, (span - WARMUP_S) / len(kinds))
-    return [Fault(at=WARMUP_S + i * gap + rng.uniform(0, gap / 2), kind=k, target="") for i, k in enumerate(kinds)]
+    first, gap = WARMUP_SHARE * cfg.steps, (SCHEDULE_SHARE - WARMUP_SHARE) * cfg.steps / len(kinds)
+    return [Fault(at_step=int(first + i * gap + rng.uniform(0, gap / 2)), kind=k, target="", not_before=WARMUP_S)
+            for i, k in enumerate(kinds)]
+
+
+def steps_produced(run_dir: Path) -> int:
+    """Env steps the run's actors have produced so far, from their durable outbox counters."""
+    from services.actor.outbox import read_counters
+
+    total = 0
+    for d in sorted((run_dir / "actors").glob("*")):
+        try:
+            total += int(read_counters(d).get("transitions_produced", 0))
+        except (OSError, ValueError):  # a journal being written: read it again next poll
+            pass
+    return total
 
 
 def read_pids(run_dir: Path) -> dict[str, int]:
@@ -154,19 +173,22 @@ def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: 
         proc = subprocess.Popen(up_command(cfg, run_dir), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
         last_kill: dict[str, float] = {}
         pending = list(faults)
+        produced, polled = 0, -1e9
         while proc.poll() is None:
             now = time.monotonic() - t0
-            if pending and now >= pending[0].at:
+            if pending and now - polled >= PROGRESS_POLL_S:
+                produced, polled = steps_produced(run_dir), now
+            if pending and produced >= pending[0].at_step and now >= pending[0].not_before:
                 fault = pending[0]
                 pids = read_pids(run_dir)
                 target = pick_target(fault, pids, last_kill, now, rng)
                 if target is None:  # nothing eligible yet: try again shortly
-                    fault.at = now + 1.0
+                    fault.not_before = now + 1.0
                     continue
                 fault.target = target
                 inject(fault, pids[target], rng, log)
                 if not fault.done:  # the pid had just exited (a restart under way): try again shortly
-                    fault.at = now + 1.0
+                    fault.not_before = now + 1.0
                     continue
                 pending.pop(0)
                 if fault.kind == "kill":
@@ -261,7 +283,6 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
     base = Path(cfg.run_dir or f"runs/chaos-{cfg.task}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     rng = random.Random(cfg.seed)
     undisturbed = None
-    span = cfg.duration_hint
     if cfg.baseline:
         undisturbed = finished_undisturbed(cfg, base)
         if undisturbed is None:
@@ -271,10 +292,9 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
             (base / "undisturbed.json").write_text(json.dumps({"config": asdict(cfg), "figures": undisturbed}) + "\n")
         else:
             log(f"[chaos] undisturbed run of this config already done: {base / 'undisturbed'}")
-        span = span or undisturbed["wall_s"]
-    span = span or 240.0
-    faults = plan_faults(cfg, SCHEDULE_SHARE * span, rng)
-    log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults within {SCHEDULE_SHARE * span:.0f} s")
+    faults = plan_faults(cfg, rng)
+    log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults within env steps "
+        f"{faults[0].at_step if faults else 0}-{faults[-1].at_step if faults else 0}")
     code, wall = run_under_faults(cfg, base / "chaos", faults, rng, log)
     report = run_figures(base / "chaos", code, wall)
     report.update({
@@ -304,7 +324,7 @@ def _options():
 
     return (Option("task", choices=TASK_NAMES), Option("method", choices=METHODS), Option("steps"), Option("seed"),
             Option("actors"), Option("kills"), Option("freezes"), Option("router_restarts"), Option("baseline"),
-            Option("duration_hint"), Option("run_dir"), Option("insecure"), Option("max_restarts"))
+            Option("run_dir"), Option("insecure"), Option("max_restarts"))
 
 
 CHAOS_OPTIONS = _options()

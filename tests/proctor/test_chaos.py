@@ -13,19 +13,21 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_fault_schedule_is_seeded_and_spread_over_the_run():
-    cfg = ChaosConfig(kills=6, freezes=2, router_restarts=1)
-    a, b = plan_faults(cfg, 120.0, random.Random(3)), plan_faults(cfg, 120.0, random.Random(3))
-    assert [(f.at, f.kind) for f in a] == [(f.at, f.kind) for f in b]
+    cfg = ChaosConfig(kills=6, freezes=2, router_restarts=1, steps=6000)
+    a, b = plan_faults(cfg, random.Random(3)), plan_faults(cfg, random.Random(3))
+    assert [(f.at_step, f.kind) for f in a] == [(f.at_step, f.kind) for f in b]
     assert sorted(f.kind for f in a) == ["freeze"] * 2 + ["kill"] * 6 + ["router"]
-    times = [f.at for f in a]
-    assert times == sorted(times) and times[0] >= 8.0 and times[-1] <= 120.0
+    steps = [f.at_step for f in a]
+    # placed by progress, so a fast machine cannot finish the run before the schedule
+    assert steps == sorted(steps) and steps[0] >= 300 and steps[-1] <= 0.6 * 6000
+    assert all(f.not_before >= 8.0 for f in a)
 
 
 @pytest.mark.timeout(900)
 def test_a_short_chaos_round_loses_nothing(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "proctor.cli", "chaos", "--steps", "1200", "--kills", "3", "--freezes", "1",
-         "--router-restarts", "1", "--no-baseline", "--duration-hint", "45", "--seed", "2", "--insecure",
+         "--router-restarts", "1", "--no-baseline", "--seed", "2", "--insecure",
          "--run-dir", str(tmp_path), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=880)
     assert out.stdout.strip(), out.stderr[-3000:]
