@@ -214,6 +214,12 @@ class LearnerConfig:
         return problems
 
 
+def learner_overrides(learner: Mapping, device: str | None = None, gail_form: str | None = None) -> dict:
+    """LearnerConfig fields from a run's own `device` and `gail_form` options (None: LearnerConfig's
+    default) and its other `learner` overrides, which win (proctor train and the learner service)."""
+    return {**({"device": device} if device else {}), **({"gail_form": gail_form} if gail_form else {}), **learner}
+
+
 def _is_device_name(name) -> bool:
     """'cpu', 'cuda' or 'cuda:N' (the devices a learner can run on)."""
     if not isinstance(name, str):

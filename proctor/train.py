@@ -92,6 +92,7 @@ class TrainConfig:
         return cfg
 
     def serial_config(self):
+        from common.learner import learner_overrides
         from proctor.serial import SerialConfig
 
         c = self.resolved()
@@ -100,8 +101,7 @@ class TrainConfig:
                             eval_episode_steps=c.eval_episode_steps, utd=c.updates_per_step,
                             learning_starts=c.learning_starts, weights_every=c.weights_every,
                             operator_noise=c.operator_noise, operator_delay=c.operator_delay, run_dir=c.run_dir,
-                            learner={**({"device": c.device} if c.device else {}),
-                                     **({"gail_form": c.gail_form} if c.gail_form else {}), **c.learner})
+                            learner=learner_overrides(c.learner, c.device, c.gail_form))
 
 
 #: the `proctor train` flags (common/config.py); `learner` overrides come from --batch-size

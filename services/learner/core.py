@@ -143,11 +143,10 @@ class LearnerServiceConfig:
         return cfg
 
     def learner_config(self):
-        from common.learner import LearnerConfig
+        from common.learner import LearnerConfig, learner_overrides
 
-        return LearnerConfig(**{"method": self.method, "seed": self.seed, "learning_starts": self.learning_starts,
-                                **({"device": self.device} if self.device else {}),
-                                **({"gail_form": self.gail_form} if self.gail_form else {}), **self.learner})
+        return LearnerConfig(method=self.method, seed=self.seed, learning_starts=self.learning_starts,
+                             **learner_overrides(self.learner, self.device, self.gail_form))
 
 
 def task_dims(task: str) -> tuple[int, int]:
