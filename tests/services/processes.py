@@ -14,12 +14,13 @@ def spawn(*argv, log) -> subprocess.Popen:
                             stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
-def wait_for(predicate, what: str, timeout: float = 90.0):
-    """Poll `predicate` until it returns something truthy (returned) or `timeout` s pass (AssertionError)."""
+def wait_for(predicate, what: str, timeout: float = 90.0, poll: float = 0.05, detail=None):
+    """Poll `predicate` every `poll` s until it returns something truthy (returned) or `timeout` s pass:
+    then AssertionError naming `what` (and `detail()`, what was last seen, when given)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = predicate()
         if value:
             return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}" + (f"; {detail()}" if detail else ""))

@@ -29,6 +29,7 @@ import yaml
 
 from common.protocol import Keys, decode
 from common.transport import TransportConfig, free_tcp_endpoint, open_session
+from tests.services.processes import wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
 CHROMEDRIVER, CHROMIUM = shutil.which("chromedriver"), shutil.which("chromium")
@@ -51,28 +52,13 @@ from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 K = Keys()
 
 
-def wait_for(predicate, timeout: float, what: str, poll: float = 0.05, detail=None):
-    """The predicate's first truthy value within `timeout` s, else AssertionError naming `what`
-    (and `detail()`, what was last seen, when given)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}" + (f"; {detail()}" if detail else ""))
-
-
-def test_compose(tmp_path: Path) -> Path:
+def quick_compose(tmp_path: Path) -> Path:
     """compose.yaml with quicker evaluations (every 50 trained env steps, one 50-step episode)."""
     spec = yaml.safe_load((ROOT / "compose.yaml").read_text())
     spec["services"]["evaluator"]["command"] += ["--every-env-steps", "50", "--episodes", "1", "--episode-steps", "50"]
     path = tmp_path / "compose.yaml"
     path.write_text(yaml.safe_dump(spec))
     return path
-
-
-test_compose.__test__ = False  # a helper, not a test
 
 
 class Deployment:
@@ -86,11 +72,11 @@ class Deployment:
         self.log = (tmp_path / "up.log").open("w")
         self.up = subprocess.Popen(
             [sys.executable, "-m", "services.run", "up", "--actors", "1", "--method", "hi_sac", "--budget", "0", "--steps", "100000",
-             "--router", self.endpoint, "--run-dir", str(self.run_dir), "--compose", str(test_compose(tmp_path)),
+             "--router", self.endpoint, "--run-dir", str(self.run_dir), "--compose", str(quick_compose(tmp_path)),
              "--without", "station", "--dashboard", f"127.0.0.1:{self.port}"],
             cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, text=True)
         self.password_file = self.run_dir / "secrets" / "dashboard-web.password"
-        wait_for(lambda: self.password_file.exists(), 60, "proctor up's secrets")
+        wait_for(lambda: self.password_file.exists(), "proctor up's secrets", 60)
         self.password = self.password_file.read_text().strip()
         self.states: list[dict] = []
         self.metrics_at: dict[int, float] = {}
@@ -99,7 +85,7 @@ class Deployment:
         self._viewer = threading.Thread(target=self._watch_actor, daemon=True)
         self._viewer.start()
         wait_for(lambda: "actor-0" in [a["actor"] for a in (self.api_state(auth=True, quiet=True) or {}).get("actors", [])],
-                 120, "actor-0 in the dashboard's /api/state", poll=0.5)
+                 "actor-0 in the dashboard's /api/state", 120, poll=0.5)
 
     def _watch_actor(self) -> None:
         """Every state of actor-0, seen as the station user (allowed to read actor states)."""
@@ -302,7 +288,7 @@ def wait_let_go(deployment: "Deployment", since: float, what: str) -> dict:
     driving = bool(before) and before[-1]["mode"] == "human" and before[-1]["station"].startswith("web-")
     modes = ("hold",) if driving else ("hold", "agent")
     state = wait_for(lambda: next((s for s in deployment.states if s["seen"] >= since and s["mode"] in modes), None),
-                     10, f"actor-0 to {'/'.join(modes)} after {what}")
+                     f"actor-0 to {'/'.join(modes)} after {what}", 10)
     print(f"{what} -> actor {state['mode']}: {state['seen'] - since:.3f} s (driving then: {driving})")
     return state
 
@@ -339,7 +325,7 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
         return h >= executed - 1 and h
 
     # on a loaded machine the learner ingests and reports (learner_stats, every second) late
-    human = wait_for(learner_human, 60, f"the learner's human transitions to reach the {executed} seen",
+    human = wait_for(learner_human, f"the learner's human transitions to reach the {executed} seen", 60,
                      detail=lambda: f"last learner stats: {last.get('learner')}")
     assert human <= cmds + 1, (human, cmds)  # only the browser station's commands made human transitions
     log = (deployment.run_dir / "supervisor" / "interventions.jsonl").read_text()
@@ -353,13 +339,13 @@ def test_closing_the_page_holds_the_actor(deployment, browser):
     status = driver.find_element(By.ID, "teleop-status")
     wait_engaged(driver)
     wait_commands(driver, 10)
-    wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", 10, "actor-0 in human mode")
+    wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", "actor-0 in human mode", 10)
     driver.quit()  # the page closes with the deadman held
     hold = wait_let_go(deployment, time.monotonic(), "the page closed")
     # then the station releases it to the agent
     wait_for(lambda: next((s for s in deployment.states if s["seen"] > hold["seen"] and s["mode"] == "agent"), None),
-             20, "actor-0 back with the agent")
+             "actor-0 back with the agent", 20)
     # the lease ends when the station releases it or its last renewal expires (up to a lease term later)
-    row = wait_for(lambda: (a := deployment.actor()) and a["mode"] == "agent" and a["lease"] is None and a, 10,
-                   "/api/state: agent, no lease")
+    row = wait_for(lambda: (a := deployment.actor()) and a["mode"] == "agent" and a["lease"] is None and a,
+                   "/api/state: agent, no lease", 10)
     assert row["mode"] == "agent" and row["lease"] is None
