@@ -63,7 +63,7 @@ _INT_FIELDS = ("policy_version", "actor_id", "seq")
 _TRAIN_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
 _ACTION_TOLERANCE = 1e-5
 CHECKPOINT_FORMAT = 1
-_RUNTIME_FIELDS = ("torch_threads", "flush_denormal", "device")  # may differ between a checkpoint and its resume
+RUNTIME_FIELDS = ("torch_threads", "flush_denormal", "device")  # may differ between a checkpoint and its resume
 
 
 @dataclass
@@ -962,7 +962,7 @@ class Learner:
                              f"learner dims {(self.obs_dim, self.act_dim)}")
         saved = LearnerConfig(**state["config"])
         diff = [f.name for f in dataclasses.fields(LearnerConfig)
-                if f.name not in _RUNTIME_FIELDS and getattr(saved, f.name) != getattr(self.config, f.name)]
+                if f.name not in RUNTIME_FIELDS and getattr(saved, f.name) != getattr(self.config, f.name)]
         if diff:
             raise ValueError(f"checkpoint config differs from this learner's in {diff}; "
                              "build the learner with Learner.from_state_dict(state)")

@@ -55,7 +55,7 @@ def run_cell(cell: dict, runs: str, result_path: str, deadline: float | None, cf
         rows = out.pop("rows")
         record = {"cell": cell, "variant": VARIANTS[cell["variant"]].__dict__ | {"learner": dict(cfg.learner)},
                   "commit": commit, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        write_record(result_path, record)
+        write_record(result_path, record, cfg)
     return {"cell": key, "complete": bool(out.get("complete"))}
 
 

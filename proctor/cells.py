@@ -5,6 +5,11 @@ its finished cells as JSON records with the commit of the code that ran them (`g
 cell's run is a `proctor train` run, so two cells whose resolved configs are equal are one run
 (`run_identity`): `adopt_cells` copies a finished cell of one experiment into another instead of
 running it again.
+
+A record stores its run's identity as the code that ran it resolved it (`identity`), so that a
+default changed later (e.g. `LearnerConfig.gail_form`) cannot make an old cell pass for a new run.
+Records from before identities were stored are resolved again with `LEGACY_GAIL_FORM`, the only
+default the learner's fields have changed since.
 """
 from __future__ import annotations
 
@@ -33,8 +38,15 @@ def git_commit() -> str:
     return sha + ("-dirty" if dirty else "")
 
 
-def write_record(path, record: dict) -> None:
-    """Write a finished cell's JSON record atomically (a temporary file, then a rename)."""
+#: LearnerConfig.gail_form's default when the cells without a stored `identity` ran
+LEGACY_GAIL_FORM = "paper"
+
+
+def write_record(path, record: dict, cfg=None) -> None:
+    """Write a finished cell's JSON record atomically (a temporary file, then a rename); with the
+    `TrainConfig` it ran, the record stores the run's identity (`run_identity`)."""
+    if cfg is not None:
+        record = {**record, "identity": run_identity(cfg)}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
@@ -43,13 +55,36 @@ def write_record(path, record: dict) -> None:
 
 
 def run_identity(cfg) -> dict:
-    """What makes a `proctor train` run what it is: its resolved config without the run directory.
+    """What makes a `proctor train` run what it is: its resolved config without the run directory and
+    the device, with the learner's resolved fields (a GAIL-SAC form and the fields it sets are one run).
 
     Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
-    code are the same run: their replay and weight digests agree."""
-    d = dataclasses.asdict(cfg.resolved())
-    d.pop("run_dir")
-    return d
+    code are the same run: their replay and weight digests agree. JSON-normalised (as stored)."""
+    from common.learner import RUNTIME_FIELDS, LearnerConfig, learner_overrides
+
+    c = cfg.resolved()
+    d = dataclasses.asdict(c)
+    for name in ("run_dir", "device", "gail_form", "learner"):
+        d.pop(name)
+    learner = dataclasses.asdict(LearnerConfig(method=c.method, seed=c.seed, learning_starts=c.learning_starts,
+                                               **learner_overrides(c.learner, None, c.gail_form)))
+    for name in (*RUNTIME_FIELDS, "gail_form"):
+        learner.pop(name)
+    d["learner"] = learner
+    return json.loads(json.dumps(d))
+
+
+def stored_identity(record: dict) -> dict | None:
+    """The identity of the run a finished record holds: as stored, or for an older record resolved
+    again with the learner default of its time (LEGACY_GAIL_FORM); None if it is no `proctor train` run."""
+    if "identity" in record:
+        return record["identity"]
+    cfg = source_config(record)
+    if cfg is None:
+        return None
+    if cfg.gail_form is None:
+        cfg = dataclasses.replace(cfg, gail_form=LEGACY_GAIL_FORM)
+    return run_identity(cfg)
 
 
 def up_vs_train_config(cell: dict):
@@ -83,9 +118,9 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
     sources = []
     for p in sorted(Path(source).glob("*.json")):
         record = json.loads(p.read_text())
-        cfg = None if "adopted_from" in record else source_config(record)
-        if cfg is not None:
-            sources.append((run_identity(cfg), p, record))
+        ident = None if "adopted_from" in record else stored_identity(record)
+        if ident is not None:
+            sources.append((ident, p, record))
     written = []
     for cfg, result_path, fields in targets:
         if Path(result_path).exists():
@@ -96,7 +131,7 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
             continue
         p, r = match
         record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
-                  "finished": r["finished"], "adopted_from": str(p)}
+                  "finished": r["finished"], "identity": want, "adopted_from": str(p)}
         write_record(result_path, record)
         written.append(str(result_path))
     return written

@@ -58,6 +58,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     key = cell_key(topology, method, seed)
     run_dir = Path(runs) / "up-vs-train" / key
     t0 = time.time()
+    cfg = None  # an `up` cell is not a `proctor train` run: it stores no identity
     if topology == "train":
         import dataclasses
 
@@ -89,7 +90,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
               "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     path = Path(results) / "up-vs-train" / "cells" / f"{key}.json"
-    write_record(path, record)
+    write_record(path, record, cfg)
     return key
 
 

@@ -31,3 +31,40 @@ def test_the_recorded_commit_names_the_checkout_the_code_came_from():
     assert commit.split("-")[0] == head
     dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "*.py"], cwd=here).returncode != 0
     assert commit.endswith("-dirty") == dirty
+
+
+def test_a_gail_form_and_the_fields_it_sets_are_one_run():
+    from common.tasks import GAIL_FORMS
+
+    form = TrainConfig(task="active_track", method="gail_sac", seed=0, gail_form="human_share")
+    fields = TrainConfig(task="active_track", method="gail_sac", seed=0, gail_form="paper",
+                         learner=dict(GAIL_FORMS["human_share"]))
+    assert run_identity(form) == run_identity(fields)
+    assert run_identity(form) != run_identity(TrainConfig(task="active_track", method="gail_sac", seed=0,
+                                                          gail_form="paper"))
+    # the device is where a run computes, not what it is
+    assert run_identity(form) == run_identity(TrainConfig(task="active_track", method="gail_sac", seed=0,
+                                                          gail_form="human_share", device="cpu"))
+
+
+def test_a_record_is_the_run_its_code_resolved_not_what_the_defaults_say_now(tmp_path):
+    """A stored identity is taken as it is; a record without one ran GAIL-SAC's legacy default form."""
+    import json
+
+    from proctor.cells import LEGACY_GAIL_FORM, adopt_cells, stored_identity, write_record
+
+    cell = {"task": "active_track", "method": "gail_sac", "budget": 500, "seed": 0, "steps": 10_000,
+            "eval_every": 100, "eval_episodes": 5}
+    base = {"cell": cell, "summary": {}, "rows": [], "commit": "abc1234", "finished": "2026-12-15T00:00:00"}
+    legacy = tmp_path / "src" / "legacy.json"
+    write_record(legacy, base)
+    assert stored_identity(json.loads(legacy.read_text())) == run_identity(TrainConfig(**cell, gail_form=LEGACY_GAIL_FORM))
+    for form in ("paper", "human_share"):
+        target = tmp_path / form / "gail_sac-b500-s0.json"
+        written = adopt_cells([(TrainConfig(**cell, gail_form=form), target, {"cell": cell})], tmp_path / "src")
+        assert bool(written) == (form == LEGACY_GAIL_FORM)
+    stored = tmp_path / "src2" / "new.json"
+    write_record(stored, base, TrainConfig(**cell, gail_form="human_share"))
+    record = json.loads(stored.read_text())
+    assert record["identity"] == run_identity(TrainConfig(**cell, gail_form="human_share"))
+    assert stored_identity(record) == record["identity"]
