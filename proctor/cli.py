@@ -61,7 +61,7 @@ def cmd_experiment(args) -> int:
         return ablations(args)
     from proctor.experiments import aggregate, run_experiment
 
-    profile = "quick" if args.quick else "full"
+    profile = "quick" if args.quick else args.profile
     if args.adopt:
         from proctor.experiments import adopt_into_experiment
 
@@ -171,7 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     exp = sub.add_parser("experiment", help="the paper's experiments, cell by cell, resumable; results under results/")
     exp.add_argument("name", choices=("active-track", "gauze-retrieve", "up-vs-train", "ablations"),
                      help="up-vs-train: the ActiveTrack protocol in both topologies (proctor/up_vs_train.py)")
-    exp.add_argument("--quick", action="store_true", help="fewer seeds, shorter evaluation (~30 min)")
+    exp.add_argument("--quick", action="store_true", help="fewer seeds, shorter evaluation (~30 min): --profile quick")
+    exp.add_argument("--profile", choices=("full", "quick", "effort"), default="full",
+                     help="full: the paper's grid; effort: the budget sweep for the least human effort "
+                          "(proctor/experiments.py)")
     exp.add_argument("--jobs", type=int, help="cells run in parallel (default: CPU count)")
     exp.add_argument("--max-minutes", type=float, help="pause every cell (checkpointed) after this long")
     exp.add_argument("--only", help="run only cells whose key (method-bBUDGET-sSEED) contains this")

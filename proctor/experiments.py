@@ -8,6 +8,13 @@ invocation the finished cells are aggregated into a CSV, a markdown table and th
 - active-track: learning curves mean ± std (Fig. 5), camera-loss failures during evaluation after
   half of training (Fig. 6, box plot);
 - gauze-retrieve: best-policy success rate per intervention budget (Fig. 7, bar chart).
+
+The `effort` profile of each task goes beyond the paper: a budget sweep of IA-SAC and GAIL-SAC for
+the least human effort that does the job (a section of its `table.md`): on GauzeRetrieve a best-policy success rate
+≥ 0.9 (the sweep goes down from the full grid's 1,000), on ActiveTrack no camera loss in any
+evaluation after 2,000 env steps (up from the full grid's 500, where every method still loses the
+camera after 2,000 steps). It shares one budget with the full grid, so `--adopt DIR` fills those cells from the runs that made the full grid's (an
+adopted copy is never adopted again: for ActiveTrack that is `results/up-vs-train/cells`).
 """
 from __future__ import annotations
 
@@ -43,7 +50,13 @@ PROFILES = {
     ("active-track", "quick"): Profile("active_track", (500,), (0,), 10_000, 200, 3),
     ("gauze-retrieve", "full"): Profile("gauze_retrieve", (1_000, 1_500, 2_000), (0, 1, 2), 40_000, 1_000, 100),
     ("gauze-retrieve", "quick"): Profile("gauze_retrieve", (1_000, 2_000), (0,), 12_000, 2_000, 20),
+    ("active-track", "effort"): Profile("active_track", (500, 750, 1_000, 1_500), (0, 1, 2), 10_000, 100, 5,
+                                        methods=("ia_sac", "gail_sac")),
+    ("gauze-retrieve", "effort"): Profile("gauze_retrieve", (100, 200, 300, 500, 1_000), (0, 1, 2), 40_000, 1_000,
+                                          100, methods=("ia_sac", "gail_sac")),
 }
+#: the env step after which an ActiveTrack run must never lose the camera (the `effort` criterion)
+EFFORT_AFTER = 2_000
 
 
 def cells(profile: Profile) -> list[dict]:
@@ -87,7 +100,7 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None,
         rows = out.pop("rows")
         record = {"cell": cell, "commit": commit, "summary": out, "rows": rows,
                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        write_record(result_path, record)
+        write_record(result_path, record, cfg)
     return {"cell": cell_key(cell), "complete": bool(out.get("complete"))}
 
 
@@ -179,6 +192,49 @@ def steps_to_threshold(task: str, rows: list[dict]) -> float:
     return next((float(r["env_steps"]) for r in rows if r[key] >= value), float("nan"))
 
 
+def effort_met(task: str, rows: list[dict]) -> bool:
+    """Did a cell do the job (the `effort` criterion)? GauzeRetrieve: an evaluation with success rate
+    ≥ 0.9. ActiveTrack: no camera loss in any evaluation after EFFORT_AFTER env steps."""
+    if task == "gauze_retrieve":
+        return any(r["success_rate"] >= THRESHOLDS[task][1] for r in rows)
+    return all(r["camera_losses"] == 0 for r in rows if r["env_steps"] > EFFORT_AFTER)
+
+
+def effort_table(profile: Profile, records: list[dict]) -> list[str]:
+    """Markdown: per method and budget, how many seeds did the job and the human steps they took; then
+    each method's smallest budget at which every seed of the profile did."""
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
+    job = ("best-policy success rate ≥ 0.9" if profile.task == "gauze_retrieve"
+           else f"no camera loss in any evaluation after {EFFORT_AFTER} env steps")
+    lines = [f"## Human effort: the smallest budget that does the job ({job})", "",
+             "Human steps = interventions + demonstration steps, as the run used them.", "",
+             "| method | budget | seeds | seeds that did the job | human steps (mean) | camera losses after "
+             f"{EFFORT_AFTER} (per seed) | best success rate (per seed) |", "|---|---|---|---|---|---|---|"]
+    smallest = {}
+    for method in profile.methods:
+        for budget in profile.budgets:
+            recs = sorted(groups.get((method, budget), []), key=lambda r: r["cell"]["seed"])
+            if not recs:
+                continue
+            met = [effort_met(profile.task, r["rows"]) for r in recs]
+            human = np.mean([r["summary"]["interventions"] + r["summary"]["demo_steps"] for r in recs])
+            losses = [sum(x["camera_losses"] for x in r["rows"] if x["env_steps"] > EFFORT_AFTER) for r in recs]
+            best = [f"{r['summary']['best_success_rate']:.2f}" for r in recs]
+            lines.append(f"| {method} | {budget} | {len(recs)} | {sum(met)} | {human:.0f} | "
+                         f"{', '.join(map(str, losses))} | {', '.join(best)} |")
+            if len(recs) == len(profile.seeds) and all(met) and method not in smallest:
+                smallest[method] = (budget, human)
+    lines.append("")
+    for method in profile.methods:
+        if method in smallest:
+            lines.append(f"- {method}: budget {smallest[method][0]} ({smallest[method][1]:.0f} human steps on average)")
+        else:
+            lines.append(f"- {method}: no budget yet with all {len(profile.seeds)} seeds finished and doing the job")
+    return lines
+
+
 def load_cells(out_dir: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
 
@@ -189,6 +245,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
 
     profile = PROFILES[(name, profile_name)]
     out_dir = Path(results) / name / profile_name
+    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
     records = load_cells(out_dir)
     expected = len(cells(profile))
     for r in records:
@@ -209,8 +266,8 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
              f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
              f"over {profile.eval_episodes} episodes. Mean ± std over seeds. Steps to threshold: first "
              f"evaluation with {THRESHOLDS[profile.task][0]} ≥ {THRESHOLDS[profile.task][1]} (nan: never). "
-             f"Cells with `adopted_from` in their JSON are the same runs as `proctor experiment up-vs-train`'s "
-             f"`train` cells (equal resolved config; `proctor experiment {name} --adopt DIR`).", "",
+             f"Cells with `adopted_from` in their JSON are the same runs as the finished cells of another "
+             f"experiment that it names (equal resolved config; `proctor experiment {name} --adopt DIR`).", "",
              "| method | budget | seeds | final return | best return | camera losses after half | "
              "train camera losses | best success rate | steps to threshold | code (commits) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -227,6 +284,8 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
                          f"{ms('steps_to_threshold')} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
+    if profile_name == "effort":
+        lines += [""] + effort_table(profile, records)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records and profile.task == "active_track":
         curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}

@@ -67,3 +67,42 @@ def test_a_grid_adopts_ablation_cells_of_the_same_run_but_not_adopted_copies(tmp
     (abl / "ia_sac-gauze_retrieve-s0.json").unlink()
     again = adopt_into_ablations(str(grid), ["ia_sac"], ("gauze_retrieve",), (0,), results=str(tmp_path / "results"))
     assert again == []
+
+
+def _write_grid_cell(cells_dir, cell, rows, interventions, demo_steps=0):
+    summary = {"final_return": rows[-1]["return_mean"], "best_return": max(r["return_mean"] for r in rows),
+               "best_success_rate": max(r["success_rate"] for r in rows), "camera_losses_after_half": 0,
+               "train_camera_losses": 0, "interventions": interventions, "demo_steps": demo_steps}
+    path = cells_dir / f"{cell['method']}-b{cell['budget']}-s{cell['seed']}.json"
+    path.write_text(json.dumps({"cell": cell, "summary": summary, "rows": rows, "commit": "abc1234"}))
+
+
+def test_the_effort_sweep_names_the_smallest_budget_every_seed_meets(tmp_path):
+    """ActiveTrack's effort criterion: no camera loss in an evaluation after 2,000 env steps, in every seed."""
+    from proctor.experiments import EFFORT_AFTER
+
+    profile = PROFILES[("active-track", "effort")]
+    out = tmp_path / "results" / "active-track" / "effort" / "cells"
+    out.mkdir(parents=True)
+    for c in cells(profile):
+        if c["method"] != "ia_sac" or c["budget"] > 750:
+            continue
+        # budget 500 loses the camera once after 2,000 steps in seed 1; a loss before it does not count
+        late_loss = int(c["budget"] == 500 and c["seed"] == 1)
+        rows = [{"env_steps": EFFORT_AFTER - 100, "return_mean": 100.0, "success_rate": 0.0, "camera_losses": 2},
+                {"env_steps": EFFORT_AFTER, "return_mean": 150.0, "success_rate": 0.0, "camera_losses": 1},
+                {"env_steps": EFFORT_AFTER + 100, "return_mean": 180.0, "success_rate": 0.0, "camera_losses": late_loss}]
+        _write_grid_cell(out, c, rows, interventions=c["budget"])
+    aggregate("active-track", "effort", str(tmp_path / "results"))
+    table = (tmp_path / "results/active-track/effort/table.md").read_text()
+    assert "| ia_sac | 500 | 3 | 2 | 500 | 0, 1, 0 |" in table
+    assert "| ia_sac | 750 | 3 | 3 | 750 | 0, 0, 0 |" in table
+    assert "- ia_sac: budget 750 (750 human steps on average)" in table
+    assert "- gail_sac: no budget yet" in table
+
+
+def test_the_effort_sweep_shares_one_budget_with_the_full_grid():
+    for task, budget in (("active-track", 500), ("gauze-retrieve", 1_000)):
+        effort, full = PROFILES[(task, "effort")], PROFILES[(task, "full")]
+        shared = [c for c in cells(effort) if c in cells(full)]
+        assert {c["budget"] for c in shared} == {budget} and len(shared) == 2 * len(effort.seeds)
