@@ -134,10 +134,11 @@ class LearnerConfig:
     human_share: float | None = None
     """share of R_E transitions in each SAC batch (critic and actor), the rest from R_A (RLPD's
     symmetric sampling is 0.5); taken only while both hold data; None: uniform over R = R_A ∪ R_E"""
-    gail_form: str = "paper"
-    """which GAIL-SAC (method gail_sac) of GAIL_FORMS: paper is Eq. 10-12 exactly; alpha_cap bounds
-    α ≤ 0.2 (log_alpha_max); human_share takes half of each SAC batch from R_E (human_share 0.5).
-    A field the form sets but that is given explicitly keeps its given value"""
+    gail_form: str = "human_share"
+    """which GAIL-SAC (method gail_sac) of GAIL_FORMS: human_share (the default, the GAIL-SAC study's
+    best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
+    paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max). A field the form sets but
+    that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1

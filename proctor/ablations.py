@@ -154,11 +154,23 @@ def outcome(variant: str, task: str, groups: dict) -> str:
         losses = mean_std(g["camera_losses_after_half"])[0]
         sentence += f"; camera losses after 5,000 steps {losses:.1f} per run"
         if ("ia_sac", task) in groups and variant != "ia_sac":
-            beats = (mine >= mean_std(groups[("ia_sac", task)][key])[0] and losses == 0
-                     and _speed(g) <= _speed(groups[("ia_sac", task)]))
-            sentence += "; meets the goal (≥ IA-SAC in return and speed, no losses)" if beats else "; does not meet the goal"
+            sentence += "; " + _goal(g, groups[("ia_sac", task)], losses)
     n = len(g["seeds"])
     return sentence + (f" (n = {n} seed{'s' if n > 1 else ''}{', one seed: a probe, not a result' if n == 1 else ''})")
+
+
+def _goal(g: dict, ia: dict, losses: float) -> str:
+    """Issue 11's goal on ActiveTrack: match or beat IA-SAC in final return (a mean below IA-SAC's by
+    less than the larger of the two seed spreads is a match) and in steps to 160, with no camera loss
+    after 5,000 steps."""
+    (mine, my_std, _), (theirs, their_std, _) = mean_std(g["final_return"]), mean_std(ia["final_return"])
+    faster = _speed(g) <= _speed(ia)
+    if losses == 0 and faster and mine >= theirs:
+        return "meets the goal (≥ IA-SAC in return and speed, no losses)"
+    if losses == 0 and faster and theirs - mine <= max(my_std, their_std):
+        return (f"meets the goal: matches IA-SAC's return within the seeds' spread ({mine:.1f} ± {my_std:.1f} "
+                f"against {theirs:.1f} ± {their_std:.1f}), faster to 160, no losses")
+    return "does not meet the goal"
 
 
 def _speed(g: dict) -> float:

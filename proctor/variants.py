@@ -12,6 +12,8 @@ from pathlib import Path
 from common.tasks import GAIL_FORMS
 
 TASKS = ("active_track", "gauze_retrieve")
+#: every GAIL-SAC variant changes one thing of the paper's form (whatever LearnerConfig's default is)
+PAPER_FORM = "paper"
 SEEDS = (0, 1, 2)
 
 
@@ -100,4 +102,5 @@ def train_config(cell: dict, runs: str = "runs"):
     v, p = VARIANTS[cell["variant"]], PROTOCOLS[cell["task"]]
     return TrainConfig(task=cell["task"], method=v.method, budget=p.budget, seed=cell["seed"], steps=p.steps,
                        eval_every=p.eval_every, eval_episodes=p.eval_episodes, learner=dict(v.learner),
+                       gail_form=PAPER_FORM if v.method == "gail_sac" else None,
                        run_dir=str(Path(runs) / "ablations" / cell_key(**cell)))

@@ -11,7 +11,10 @@ from common.learner import (Learner, LearnerConfig, Policy, alpha_loss, bc_loss,
                             discriminator_loss, gail_imitation_loss, sac_actor_loss, td_target)
 
 OBS, ACT = 4, 2
-SMALL = dict(hidden=(32, 32), batch_size=16, learning_starts=0, buffer_capacity=500, seed=3)
+#: small nets and batches; GAIL-SAC in the paper's form (Eq. 10-12 with uniform batches over R), whose
+#: terms these tests write out (the default form, human_share, differs in the batches only:
+#: tests/common/test_learner_variants.py)
+SMALL = dict(hidden=(32, 32), batch_size=16, learning_starts=0, buffer_capacity=500, seed=3, gail_form="paper")
 
 
 def transitions(n, human_fraction=0.0, seed=0, obs_dim=OBS, act_dim=ACT):

@@ -2,7 +2,8 @@
 
 Real torch, small nets, the real update path. The digests below were computed with the code of
 commit 27d2e88 (before any knob existed) by `digest()` on the same data: the default config's
-update must stay bit-identical to it (Eq. 10-12 with ω = 4 for gail_sac).
+update must stay bit-identical to it (for gail_sac the paper's form, Eq. 10-12 with ω = 4; the
+default GAIL-SAC form is a knob too).
 """
 import hashlib
 import io
@@ -35,7 +36,8 @@ def digest(learner: Learner) -> str:
 
 
 def trained(method: str, **knobs) -> Learner:
-    learner = Learner(OBS, ACT, LearnerConfig(method=method, **SMALL, **knobs))
+    """40 updates on fixed data; GAIL-SAC in the paper's form unless `knobs` name another."""
+    learner = Learner(OBS, ACT, LearnerConfig(method=method, **{**SMALL, **knobs}))
     learner.ingest(transitions(300, human_fraction=0.0 if method == "sac" else 0.3, seed=1))
     learner.update(40)
     return learner
@@ -429,8 +431,10 @@ def test_gail_forms_set_their_fields_for_gail_sac_only():
 def test_a_gail_form_is_the_same_run_as_its_fields():
     from common.learner import weights_sha256
 
+    default_form = {k: v for k, v in SMALL.items() if k != "gail_form"}  # LearnerConfig's own default
+
     def digest(**kw):
-        learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", init_alpha=5.0, **{**SMALL, **kw}))
+        learner = Learner(OBS, ACT, LearnerConfig(method="gail_sac", init_alpha=5.0, **{**default_form, **kw}))
         learner.ingest(transitions(200, human_fraction=0.3, seed=1))
         learner.update(30)
         return weights_sha256(learner.weights()), float(learner.log_alpha)
@@ -438,11 +442,12 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
     from common.tasks import GAIL_FORMS
 
     capped = digest(gail_form="alpha_cap")
-    assert capped == digest(log_alpha_max=math.log(0.2))
+    assert capped == digest(gail_form="paper", log_alpha_max=math.log(0.2))
     assert capped[1] <= math.log(0.2) + 1e-6 and capped != digest()  # init α 5 is held at 0.2 by the cap
-    for form, fields in GAIL_FORMS.items():  # every form is the run of its fields, and only paper is the default's
-        assert digest(gail_form=form) == digest(**fields)
-        assert (digest(gail_form=form) == digest()) == (form == "paper")
+    for form, fields in GAIL_FORMS.items():  # every form is the run of its fields; only the default's is the default
+        assert digest(gail_form=form) == digest(**{"gail_form": "paper", **fields})
+        assert (digest(gail_form=form) == digest()) == (form == LearnerConfig().gail_form)
+    assert LearnerConfig().gail_form == "human_share"  # the GAIL-SAC study's outcome (results/ablations/)
 
 
 def _one_gail_update(**kw) -> Learner:

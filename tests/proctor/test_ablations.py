@@ -14,7 +14,12 @@ from proctor.ablations import (PROTOCOLS, VARIANTS, aggregate, cell_key, cells, 
 def test_paper_variant_is_gail_sac_as_written():
     paper = train_config(dict(variant="paper", task="active_track", seed=0))
     assert (paper.method, paper.learner, paper.steps, paper.budget) == ("gail_sac", {}, 10_000, 500)
-    assert LearnerConfig(method=paper.method) == LearnerConfig()  # ω = 4, D before every update
+    # the paper's form whatever the default GAIL-SAC is: ω = 4, D before every update, uniform batches
+    cfg = LearnerConfig(method=paper.method, gail_form=paper.gail_form)
+    assert (cfg.gail_form, cfg.omega, cfg.human_share, cfg.log_alpha_max) == ("paper", 4.0, None, None)
+    # and every GAIL-SAC variant changes one thing of the paper's form, not of the default's
+    assert {train_config(dict(variant=v, task="active_track", seed=0)).gail_form for v in VARIANTS
+            if VARIANTS[v].method == "gail_sac"} == {"paper"}
 
 
 def test_every_variant_is_a_valid_learner_config_with_a_hypothesis():
@@ -78,6 +83,13 @@ def test_steps_to_return_and_outcome_from_the_numbers(tmp_path):
     assert text.startswith("final return 190.0: +30.0 vs paper (160.0), +10.0 vs ia_sac (180.0)")
     assert "meets the goal" in text and "one seed" in text
     assert "does not meet the goal" in outcome("paper", "active_track", groups)
+    # a mean just below IA-SAC's, by less than the seeds' spread, is a match; by more, it is not
+    ia = [record("ia_sac", s, [150, r], ) for s, r in ((0, 186.3), (1, 187.4), (2, 186.0))]
+    close = [record("human_share", s, [165, r]) for s, r in ((0, 186.7), (1, 185.0), (2, 186.1))]
+    below = [record("alpha_cap", s, [165, r]) for s, r in ((0, 184.0), (1, 184.5), (2, 184.2))]
+    groups = group_figures(ia + close + below)
+    assert "matches IA-SAC's return within the seeds' spread" in outcome("human_share", "active_track", groups)
+    assert "does not meet the goal" in outcome("alpha_cap", "active_track", groups)
     cells_dir = tmp_path / "ablations" / "cells"
     cells_dir.mkdir(parents=True)
     for r in records:
