@@ -4,6 +4,7 @@ after `proctor secure init` has made the secrets, and every reference is checked
 and ConfigMap and their keys, volumes and claims, environment variables the code reads, commands that
 the real `proctor` parsers accept, Services whose selectors and ports meet a container's, the router
 endpoint, and the indexed Job's cells against the experiment's grid."""
+import os
 import re
 import shutil
 import subprocess
@@ -123,6 +124,8 @@ def k8s_dir(tmp_path_factory) -> Path:
     return d
 
 
+if kustomize_binary() is None and os.environ.get("CI"):
+    raise RuntimeError("the Kubernetes manifests are rendered with kubectl kustomize in CI (.ci/run installs kubectl)")
 RENDERERS = ["ours", pytest.param("kustomize", marks=pytest.mark.skipif(
     kustomize_binary() is None, reason="neither kustomize nor kubectl is installed"))]
 
