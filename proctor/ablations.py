@@ -101,12 +101,24 @@ def cell_figures(record: dict) -> dict[str, float]:
         "steps_to_160": steps_to_return(rows),
         "camera_losses_after_half": float(s["camera_losses_after_half"]),
         "best_success_rate": float(s["best_success_rate"]),
+        "steps_to_success": next((float(r["env_steps"]) for r in rows if r["success_rate"] >= 0.9), math.nan),
+        "final_success": float(last.get("success_rate", math.nan)),
+        "success_after_half": _mean_after_half(rows, "success_rate"),
         "alpha": float(last.get("alpha", math.nan)),
         "entropy": float(last.get("policy/entropy", math.nan)),
         "q_mean": float(last.get("q/mean", math.nan)),
         "disc_accuracy": float(last.get("disc/accuracy", math.nan)),
         "saturation": float(last.get("policy/saturation", math.nan)),
     }
+
+
+def _mean_after_half(rows: list[dict], key: str) -> float:
+    """Mean of `key` over the evaluations in the second half of the run (after the interventions end)."""
+    if not rows:
+        return math.nan
+    half = rows[-1]["env_steps"] / 2
+    late = [r[key] for r in rows if r["env_steps"] > half]
+    return float(np.mean(late)) if late else math.nan
 
 
 def mean_std(values) -> tuple[float, float, int]:
@@ -150,6 +162,10 @@ def outcome(variant: str, task: str, groups: dict) -> str:
     sentence = f"{what} {mine:.1f}" if task == "active_track" else f"{what} {mine:.2f}"
     if parts:
         sentence += ": " + ", ".join(parts)
+    if task != "active_track":
+        per_seed = ", ".join(f"{x:.2f}" for x in g["success_after_half"])
+        sentence += (f"; mean success after half (the skill kept once the interventions end) "
+                     f"{mean_std(g['success_after_half'])[0]:.2f} (per seed {per_seed})")
     if task == "active_track":
         losses = mean_std(g["camera_losses_after_half"])[0]
         sentence += f"; camera losses after 5,000 steps {losses:.1f} per run"
@@ -182,8 +198,8 @@ def table(records: list[dict], task: str) -> list[str]:
     groups = group_figures(records)
     head = ("| variant | seeds | final return | steps to return ≥ 160 | camera losses after half | final α | "
             "final entropy | final mean Q | final D accuracy | final share of ã at ±1 |" if task == "active_track" else
-            "| variant | seeds | best success rate | final return | final α | final entropy | final mean Q | "
-            "final D accuracy | final share of ã at ±1 |")
+            "| variant | seeds | best success rate | steps to success ≥ 0.9 | final success rate | mean success "
+            "rate after half | final α | final entropy | final mean Q | final D accuracy | final share of ã at ±1 |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for v in VARIANTS:
         g = groups.get((v, task))
@@ -195,7 +211,8 @@ def table(records: list[dict], task: str) -> list[str]:
             lines.append(f"| {v} | {seeds} | {fmt(g['final_return'])} | {fmt(g['steps_to_160'], 0)} | "
                          f"{fmt(g['camera_losses_after_half'])} | {common}")
         else:
-            lines.append(f"| {v} | {seeds} | {fmt(g['best_success_rate'], 2)} | {fmt(g['final_return'])} | {common}")
+            lines.append(f"| {v} | {seeds} | {fmt(g['best_success_rate'], 2)} | {fmt(g['steps_to_success'], 0)} | "
+                         f"{fmt(g['final_success'], 2)} | {fmt(g['success_after_half'], 2)} | {common}")
     return lines
 
 

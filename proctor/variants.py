@@ -74,6 +74,11 @@ VARIANTS: dict[str, Variant] = {
                          dict(GAIL_FORMS["alpha_cap"])),
     "human_share": Variant("Human data is ~5 % of a SAC batch; RLPD's symmetric sampling (50 % from R_E) makes "
                            "the critic learn the operator's actions' values.", dict(GAIL_FORMS["human_share"])),
+    "share_alpha_cap": Variant("On GauzeRetrieve the share alone leaves α to run away (50-130 by 40,000 steps, against "
+                               "IA-SAC's 0.1) and the soft Q to diverge (human_share seed 0: mean Q from -800 to "
+                               "+30,700 after the interventions end, success 0.92 -> 0); bounding α ≤ 0.2 on top of the "
+                               "share keeps Q on the reward's scale, where on ActiveTrack the share is what helps.",
+                               dict(GAIL_FORMS["human_share"], **GAIL_FORMS["alpha_cap"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,
