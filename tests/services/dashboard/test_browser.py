@@ -336,10 +336,10 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
 def test_closing_the_page_holds_the_actor(deployment, browser):
     driver = browser()
     drive_with_keys(driver, deployment)
-    status = driver.find_element(By.ID, "teleop-status")
-    wait_engaged(driver)
     wait_commands(driver, 10)
-    wait_for(lambda: deployment.states and deployment.states[-1]["mode"] == "human", "actor-0 in human mode", 10)
+    # driving when the page closes: on a loaded machine the actor can hold under the station (commands
+    # late), and the station then asks for a fresh press of the deadman, which wait_driving gives
+    wait_driving(driver)
     driver.quit()  # the page closes with the deadman held
     hold = wait_let_go(deployment, time.monotonic(), "the page closed")
     # then the station releases it to the agent
