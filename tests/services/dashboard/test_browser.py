@@ -293,6 +293,16 @@ def wait_let_go(deployment: "Deployment", since: float, what: str) -> dict:
     return state
 
 
+def human_steps_seen(states: list[dict]) -> int:
+    """Human steps the test saw actor-0 take: a state the page drove, then the next env step. A state
+    it held at instead (the command late: the actor holds, takes no step) is no transition, so
+    counting distinct human-mode states would overcount by one per hold. Missed messages only lower
+    the count: a lower bound of the learner's human transitions."""
+    return sum(1 for a, b in zip(states, states[1:])
+               if a["mode"] == "human" and a["station"].startswith("web-researcher-")
+               and b["env_steps"] == a["env_steps"] + 1)
+
+
 def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(deployment, browser):
     human_before = (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0)
     assert human_before == 0  # budget 0: no oracle; only the browser station makes human transitions
@@ -316,13 +326,13 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     ActionChains(driver).key_up(Key.ARROW_LEFT).key_up(Key.SPACE).perform()
     wait_let_go(deployment, time.monotonic(), "the deadman released")
     cmds = int(status.get_attribute("data-cmds"))
-    executed = len({s["env_steps"] for s in ours})  # human steps the test saw the actor take
+    executed = human_steps_seen(list(deployment.states))
     last = {}
 
     def learner_human():
         last["learner"] = deployment.api_state(auth=True)["learner"] or {}
         h = last["learner"].get("buffer", {}).get("human", 0)
-        return h >= executed - 1 and h
+        return h >= executed and h
 
     # on a loaded machine the learner ingests and reports (learner_stats, every second) late
     human = wait_for(learner_human, f"the learner's human transitions to reach the {executed} seen", 60,
