@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from proctor.cells import adopt_cells, git_commit, write_record
+from proctor.experiments import steps_to_threshold
 from proctor.variants import PROTOCOLS, SEEDS, TASKS, VARIANTS, Protocol, Variant, cell_key, cells, train_config  # noqa: F401
 
 #: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
@@ -101,7 +102,7 @@ def cell_figures(record: dict) -> dict[str, float]:
         "steps_to_160": steps_to_return(rows),
         "camera_losses_after_half": float(s["camera_losses_after_half"]),
         "best_success_rate": float(s["best_success_rate"]),
-        "steps_to_success": next((float(r["env_steps"]) for r in rows if r["success_rate"] >= 0.9), math.nan),
+        "steps_to_success": steps_to_threshold("gauze_retrieve", rows),
         "final_success": float(last.get("success_rate", math.nan)),
         "success_after_half": _mean_after_half(rows, "success_rate"),
         "alpha": float(last.get("alpha", math.nan)),
@@ -166,7 +167,7 @@ def outcome(variant: str, task: str, groups: dict) -> str:
         per_seed = ", ".join(f"{x:.2f}" for x in g["success_after_half"])
         sentence += (f"; mean success after half (the skill kept once the interventions end) "
                      f"{mean_std(g['success_after_half'])[0]:.2f} (per seed {per_seed})")
-    if task == "active_track":
+    else:
         losses = mean_std(g["camera_losses_after_half"])[0]
         sentence += f"; camera losses after 5,000 steps {losses:.1f} per run"
         if ("ia_sac", task) in groups and variant != "ia_sac":

@@ -60,14 +60,16 @@ def run_identity(cfg) -> dict:
 
     Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
     code are the same run: their replay and weight digests agree. JSON-normalised (as stored)."""
-    from common.learner import RUNTIME_FIELDS, LearnerConfig, learner_overrides
+    from common.learner import RUNTIME_FIELDS
+    from services.learner.core import LearnerServiceConfig
 
     c = cfg.resolved()
     d = dataclasses.asdict(c)
     for name in ("run_dir", "device", "gail_form", "learner"):
         d.pop(name)
-    learner = dataclasses.asdict(LearnerConfig(method=c.method, seed=c.seed, learning_starts=c.learning_starts,
-                                               **learner_overrides(c.learner, None, c.gail_form)))
+    service = LearnerServiceConfig(method=c.method, seed=c.seed, learning_starts=c.learning_starts,
+                                   gail_form=c.gail_form, learner=dict(c.learner))
+    learner = dataclasses.asdict(service.learner_config())  # the LearnerConfig the run's learner builds
     for name in (*RUNTIME_FIELDS, "gail_form"):
         learner.pop(name)
     d["learner"] = learner

@@ -11,8 +11,8 @@ undisturbed first (unless `--no-baseline`), then under a seeded fault schedule:
 Faults are placed by the run's progress, not by the clock, so that a fast machine cannot finish
 the run before the schedule: they are spread over env steps `WARMUP_SHARE` to `SCHEDULE_SHARE` of
 `--steps` (the actors' durable outbox counters, summed), none before `WARMUP_S` seconds, and go on
-until all are done or the run ends. A finished undisturbed run of the same settings in the run directory is reused
-(`undisturbed.json`), so a chaos round can be repeated against one baseline.
+until all are done or the run ends. A finished undisturbed run of the same settings in the run
+directory is reused (`undisturbed.json`), so a chaos round can be repeated against one baseline.
 Targets come from `<run-dir>/pids.json`, which `proctor up` keeps current across restarts.
 
 Afterwards it counts, for each run, from the services' own durable files:

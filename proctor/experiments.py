@@ -10,11 +10,12 @@ invocation the finished cells are aggregated into a CSV, a markdown table and th
 - gauze-retrieve: best-policy success rate per intervention budget (Fig. 7, bar chart).
 
 The `effort` profile of each task goes beyond the paper: a budget sweep of IA-SAC and GAIL-SAC for
-the least human effort that does the job (a section of its `table.md`): on GauzeRetrieve a best-policy success rate
-≥ 0.9 (the sweep goes down from the full grid's 1,000), on ActiveTrack no camera loss in any
-evaluation after 2,000 env steps (up from the full grid's 500, where every method still loses the
-camera after 2,000 steps). It shares one budget with the full grid, so `--adopt DIR` fills those cells from the runs that made the full grid's (an
-adopted copy is never adopted again: for ActiveTrack that is `results/up-vs-train/cells`).
+the least human effort that does the job (a section of its `table.md`): on GauzeRetrieve a
+best-policy success rate ≥ 0.9 (the sweep goes down from the full grid's 1,000), on ActiveTrack no
+camera loss in any evaluation after 2,000 env steps (up from the full grid's 500, where every
+method still loses the camera after 2,000 steps). It shares one budget with the full grid, so
+`--adopt DIR` fills those cells from the runs that made the full grid's (an adopted copy is never
+adopted again: for ActiveTrack that is `results/up-vs-train/cells`).
 """
 from __future__ import annotations
 
@@ -200,12 +201,9 @@ def effort_met(task: str, rows: list[dict]) -> bool:
     return all(r["camera_losses"] == 0 for r in rows if r["env_steps"] > EFFORT_AFTER)
 
 
-def effort_table(profile: Profile, records: list[dict]) -> list[str]:
-    """Markdown: per method and budget, how many seeds did the job and the human steps they took; then
-    each method's smallest budget at which every seed of the profile did."""
-    groups: dict[tuple[str, int], list[dict]] = {}
-    for r in records:
-        groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
+def effort_table(profile: Profile, groups: dict[tuple[str, int], list[dict]]) -> list[str]:
+    """Markdown from the finished cells grouped by (method, budget): per group, how many seeds did the
+    job and the human steps they took; then each method's smallest budget at which every seed did."""
     job = ("best-policy success rate ≥ 0.9" if profile.task == "gauze_retrieve"
            else f"no camera loss in any evaluation after {EFFORT_AFTER} env steps")
     lines = [f"## Human effort: the smallest budget that does the job ({job})", "",
@@ -285,7 +283,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
                          f"{ms('steps_to_threshold')} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
     if profile_name == "effort":
-        lines += [""] + effort_table(profile, records)
+        lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records and profile.task == "active_track":
         curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}
