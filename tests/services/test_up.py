@@ -57,7 +57,11 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
         assert (run_dir / "logs" / f"{name}.log").exists(), name
     learner_log = (run_dir / "logs" / "learner.log").read_text()
     stats = json.loads(learner_log.split("[learner] stats ", 1)[1].splitlines()[0])
-    assert stats["gaps"] == 0 and stats["duplicates"] == 0 and stats["rejected"] == 0
+    assert stats["gaps"] == 0 and stats["rejected"] == 0
+    # delivery is at least once: a batch is resent when its ack is late (a loaded machine), and the
+    # learner drops the copy; so every duplicate it counted is a batch an actor says it resent
+    resent = sum(resent_batches(run_dir, name) for name in ("actor-0", "actor-1"))
+    assert stats["duplicates"] <= resent, (stats["duplicates"], resent)
     assert stats["human"] > 0  # the oracle and the scripted station intervened, and it was learned from
     station_log = (run_dir / "logs" / "station.log").read_text()
     assert "granted actor-0" in station_log
@@ -66,6 +70,14 @@ def test_up_with_two_actors_yields_metrics_and_a_run_directory(tmp_path):
     # measured in tests/services/actor/test_actor_zenoh.py)
     assert view["frames"] >= 3 and view["image_shape"] == (128, 128, 3), view
     assert view["watched_states"] > 0 and view["step_period"] == 0.05, view
+
+
+def resent_batches(run_dir: Path, name: str) -> int:
+    """Batches an actor resent, over every process of it (each prints `[actor] done {...}` as it ends)."""
+    log = (run_dir / "logs" / f"{name}.log").read_text()
+    summaries = [json.loads(part.splitlines()[0]) for part in log.split("[actor] done ")[1:]]
+    assert summaries, f"{name} printed no summary as it ended"
+    return sum(s["stats"]["resent_batches"] for s in summaries)
 
 
 def look_at_actor(endpoint: str, password_file: Path, actor: str, timeout: float = 60.0) -> dict:

@@ -337,7 +337,11 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     # on a loaded machine the learner ingests and reports (learner_stats, every second) late
     human = wait_for(learner_human, f"the learner's human transitions to reach the {executed} seen", 60,
                      detail=lambda: f"last learner stats: {last.get('learner')}")
-    assert human <= cmds + 1, (human, cmds)  # only the browser station's commands made human transitions
+    # only the browser station's commands made human transitions. The page's count comes with the
+    # station's status, pushed periodically, so it can lag the commands sent: wait for it to catch up
+    wait_for(lambda: int(status.get_attribute("data-cmds")) + 1 >= human,
+             f"the page's command count to cover the learner's {human} human transitions", 15,
+             detail=lambda: f"page: {status.get_attribute('data-cmds')} commands (at let-go: {cmds})")
     log = (deployment.run_dir / "supervisor" / "interventions.jsonl").read_text()
     assert '"station": "web-researcher-' in log.replace('":"', '": "')
     del keys
