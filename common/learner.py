@@ -137,7 +137,8 @@ class LearnerConfig:
     gail_form: str = "human_share"
     """which GAIL-SAC (method gail_sac) of GAIL_FORMS: human_share (the default, the GAIL-SAC study's
     best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
-    paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max). A field the form sets but
+    paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
+    entropy target to −6, share_entropy_target both that and the share. A field the form sets but
     that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""

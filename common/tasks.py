@@ -28,6 +28,8 @@ GAIL_FORMS: dict[str, dict] = {
     "paper": {},
     "alpha_cap": {"log_alpha_max": math.log(0.2)},  # α ≤ 0.2: the temperature cannot run away
     "human_share": {"human_share": 0.5},  # half of each SAC batch from R_E (RLPD's symmetric sampling)
+    "entropy_target": {"target_entropy": -6.0},  # an entropy target of −6 (twice −act_dim): α's run-away slowed
+    "share_entropy_target": {"human_share": 0.5, "target_entropy": -6.0},  # both
 }
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an

@@ -83,11 +83,11 @@ VARIANTS: dict[str, Variant] = {
                               "policy imitates an operator at ±1: the entropy sits at −3.3 to −3.8 the whole run "
                               "(human_share, paper), so log α climbs at a constant rate; a target of −6 (twice as "
                               "low, above the −8 to −9.5 the α ≤ 0.2 cap lets it fall to) gives α an equilibrium.",
-                              dict(target_entropy=-6.0)),
+                              dict(GAIL_FORMS["entropy_target"])),
     "share_entropy_target": Variant("The default (human_share) with the entropy target of −6: the share keeps the "
                                     "critic on the operator's actions, the target keeps α and so the soft Q bounded "
                                     "(human_share's α is 3.0 and mean Q −150 at 10,000 steps, still climbing).",
-                                    dict(GAIL_FORMS["human_share"], target_entropy=-6.0)),
+                                    dict(GAIL_FORMS["share_entropy_target"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,

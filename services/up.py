@@ -100,7 +100,7 @@ class UpConfig:
     device: str | None = None
     """the learner's torch device, cpu or cuda (passed as PROCTOR_DEVICE; none: $PROCTOR_DEVICE or cpu)"""
     gail_form: str | None = None
-    """which GAIL-SAC the learner runs: paper, alpha_cap or human_share (passed as PROCTOR_GAIL_FORM; none:
+    """which GAIL-SAC the learner runs, a form of common.tasks.GAIL_FORMS (passed as PROCTOR_GAIL_FORM; none:
     $PROCTOR_GAIL_FORM or LearnerConfig's)"""
 
 
