@@ -93,7 +93,8 @@ def up_vs_train_config(cell: dict):
     """The `TrainConfig` a `train` cell of `proctor experiment up-vs-train` ran (proctor/up_vs_train.py)."""
     from proctor.train import TrainConfig
 
-    return TrainConfig(task=cell["task"], method=cell["method"], seed=cell["seed"], steps=cell["steps"])
+    return TrainConfig(task=cell["task"], method=cell["method"], seed=cell["seed"], steps=cell["steps"],
+                       gail_form=cell.get("gail_form"))
 
 
 def source_config(record: dict):

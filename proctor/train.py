@@ -66,7 +66,7 @@ class TrainConfig:
     device: str | None = None
     """the learner's torch device, cpu or cuda (LearnerConfig.device; none: cpu); a run may resume on another"""
     gail_form: str | None = None
-    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap, human_share; none: LearnerConfig's)"""
+    """which GAIL-SAC (LearnerConfig.gail_form, a form of common.tasks.GAIL_FORMS; none: LearnerConfig's)"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, lr, omega, ...)"""
 

@@ -12,6 +12,9 @@ Finished cells are kept as JSON under `results/up-vs-train/cells/` with the git 
 them; a `train` cell in progress resumes from its checkpoint, an `up` cell is run again whole.
 After each invocation the cells are aggregated into `results/up-vs-train/table.md` and
 `learning_curves.png` (mean ± std over seeds per method and topology).
+
+`--gail-form F` runs GAIL-SAC's form F (common.tasks.GAIL_FORMS) in both topologies instead of the
+default, as a study of its own: cells, table and plot under `results/up-vs-train/forms/F/`.
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.tasks import METHODS
+from common.tasks import GAIL_FORMS, METHODS
 from proctor.cells import write_record
 
 TASK, STEPS = "active_track", 10_000
@@ -49,14 +52,22 @@ def cell_key(topology: str, method: str, seed: int) -> str:
     return f"{topology}-{method}-s{seed}"
 
 
+def experiment_dir(base: str, gail_form: str | None = None) -> Path:
+    """Where the experiment keeps its cells (under `results`) or runs (under `runs`): the default
+    GAIL-SAC's `up-vs-train/`, a named form's `up-vs-train/forms/<form>/`."""
+    return Path(base) / "up-vs-train" / ("forms/" + gail_form if gail_form else "")
+
+
 def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS,
-             commit: str | None = None) -> str:
+             commit: str | None = None, gail_form: str | None = None) -> str:
     """Run one cell to the end and store its summary and metrics rows with `commit`, the code that
     ran it (taken when the experiment starts: later commits do not change a running cell); returns its key."""
     from common.evaluation import read_metrics
 
     key = cell_key(topology, method, seed)
-    run_dir = Path(runs) / "up-vs-train" / key
+    cell = {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps,
+            **({"gail_form": gail_form} if gail_form else {})}
+    run_dir = experiment_dir(runs, gail_form) / key
     t0 = time.time()
     cfg = None  # an `up` cell is not a `proctor train` run: it stores no identity
     if topology == "train":
@@ -65,7 +76,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
         from proctor.cells import up_vs_train_config
         from proctor.train import run_training
 
-        cfg = up_vs_train_config({"method": method, "seed": seed, "task": TASK, "steps": steps})
+        cfg = up_vs_train_config(cell)
         out = run_training(dataclasses.replace(cfg, run_dir=str(run_dir)),
                            log=lambda msg: print(f"[{key}] {msg}", flush=True))
         rows = out.pop("rows")
@@ -77,8 +88,9 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
             shutil.rmtree(run_dir)
         argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", str(ACTORS[topology]), "--insecure", "--without", "station",
                 "--task", TASK, "--method", method, "--seed", str(seed), "--steps", str(steps),
-                "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml")]
-        log = (Path(runs) / "up-vs-train" / f"{key}.log")
+                "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml"),
+                *(["--gail-form", gail_form] if gail_form else [])]
+        log = experiment_dir(runs, gail_form) / f"{key}.log"
         log.parent.mkdir(parents=True, exist_ok=True)
         with log.open("w") as f:
             code = subprocess.call(argv, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
@@ -86,17 +98,17 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
             raise RuntimeError(f"{key}: proctor up exited with {code} (log {log})")
         summary = json.loads((run_dir / "summary.json").read_text())
         rows = read_metrics(run_dir / "evaluator" / "metrics.jsonl")
-    record = {"cell": {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps},
+    record = {"cell": cell,
               "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    path = Path(results) / "up-vs-train" / "cells" / f"{key}.json"
+    path = experiment_dir(results, gail_form) / "cells" / f"{key}.json"
     write_record(path, record, cfg)
     return key
 
 
-def aggregate(results: str = "results") -> dict:
+def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
     """The table (final return mean ± std per method and topology, seeds, human steps) and the plot."""
-    out_dir = Path(results) / "up-vs-train"
+    out_dir = experiment_dir(results, gail_form)
     records = [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in records:
@@ -137,6 +149,9 @@ def main(argv=None) -> int:
     parser.add_argument("--results", default="results")
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--gail-form", choices=sorted(GAIL_FORMS), default=None,
+                        help="GAIL-SAC's form in both topologies (default: LearnerConfig's); its own "
+                             "cells under results/up-vs-train/forms/FORM/")
     args = parser.parse_args(argv)
     unknown = set(args.topologies.split(",")) - set(TOPOLOGIES + EXTRA_TOPOLOGIES)
     if unknown:
@@ -145,7 +160,7 @@ def main(argv=None) -> int:
     for seed in (int(s) for s in args.seeds.split(",")):
         for method in args.methods.split(","):
             for topology in args.topologies.split(","):
-                if not (Path(args.results) / "up-vs-train" / "cells" / f"{cell_key(topology, method, seed)}.json").exists():
+                if not (experiment_dir(args.results, args.gail_form) / "cells" / f"{cell_key(topology, method, seed)}.json").exists():
                     todo.append((topology, method, seed))
     if not args.aggregate_only and todo:
         print(f"[up-vs-train] {len(todo)} cell(s) to run, {args.jobs} at a time", flush=True)
@@ -153,15 +168,15 @@ def main(argv=None) -> int:
 
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             commit = git_commit()
-            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps, commit): (t, m, s)
+            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps, commit, args.gail_form): (t, m, s)
                        for t, m, s in todo}
             for f in as_completed(futures):
                 try:
                     print(f"[up-vs-train] {f.result()}: done", flush=True)
                 except Exception as exc:  # one failed cell does not stop the others; it stays to do
                     print(f"[up-vs-train] {cell_key(*futures[f])}: failed: {exc}", flush=True)
-                aggregate(args.results)
-    print(json.dumps(aggregate(args.results)))
+                aggregate(args.results, args.gail_form)
+    print(json.dumps(aggregate(args.results, args.gail_form)))
     return 0
 
 

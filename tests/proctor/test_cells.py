@@ -19,6 +19,20 @@ def test_up_vs_train_config_is_what_its_train_topology_runs():
     assert (cfg.method, cfg.seed, cfg.steps, cfg.learner) == ("hi_sac", 2, 10_000, {})
 
 
+def test_a_forms_train_cell_is_the_ablation_cell_of_that_form():
+    """`up-vs-train --gail-form F`'s `train` cells are the ablation runs of variant F (same identity)."""
+    from proctor.variants import train_config
+
+    for form in ("share_entropy_target", "entropy_target"):
+        cfg = up_vs_train_config({"topology": "train", "method": "gail_sac", "seed": 1, "task": "active_track",
+                                  "steps": 10_000, "gail_form": form})
+        assert cfg.gail_form == form
+        assert run_identity(cfg) == run_identity(train_config({"variant": form, "task": "active_track", "seed": 1}))
+    default = up_vs_train_config({"topology": "train", "method": "gail_sac", "seed": 1, "task": "active_track",
+                                  "steps": 10_000})
+    assert run_identity(default) != run_identity(cfg)
+
+
 def test_the_recorded_commit_names_the_checkout_the_code_came_from():
     import subprocess
     from pathlib import Path

@@ -6,8 +6,8 @@ import pytest
 from proctor.up_vs_train import aggregate, main
 
 
-def _write_cell(results, topology, method, seed, final):
-    cells = results / "up-vs-train" / "cells"
+def _write_cell(results, topology, method, seed, final, sub="up-vs-train"):
+    cells = results / sub / "cells"
     cells.mkdir(parents=True, exist_ok=True)
     rows = [{"env_steps": 100, "return_mean": final - 10, "camera_losses": 0},
             {"env_steps": 200, "return_mean": final, "camera_losses": 0}]
@@ -29,3 +29,19 @@ def test_the_one_actor_asynchronous_cells_get_their_own_rows(tmp_path):
     table = aggregate(str(tmp_path))
     assert table["gail_sac/train"]["final"] == [180.0] and table["gail_sac/up1"]["final"] == [150.0]
     assert "| gail_sac | up1 | 0 | 150.0" in (tmp_path / "up-vs-train" / "table.md").read_text()
+
+
+def test_a_gail_forms_cells_are_a_study_of_their_own(tmp_path):
+    """`--gail-form F` keeps its cells, table and plot apart from the default form's."""
+    _write_cell(tmp_path, "up", "gail_sac", 0, 170.0)
+    _write_cell(tmp_path, "up", "gail_sac", 0, 185.0, sub="up-vs-train/forms/share_entropy_target")
+    assert aggregate(str(tmp_path))["gail_sac/up"]["final"] == [170.0]
+    form = aggregate(str(tmp_path), "share_entropy_target")
+    assert form["gail_sac/up"]["final"] == [185.0]
+    assert "| gail_sac | up | 0 | 185.0" in (tmp_path / "up-vs-train/forms/share_entropy_target/table.md").read_text()
+
+
+def test_an_unknown_gail_form_is_refused_by_name(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--gail-form", "human_shar", "--aggregate-only"])
+    assert exc.value.code == 2 and "human_shar" in capsys.readouterr().err
