@@ -106,6 +106,22 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     return key
 
 
+def adopt_train_cells(source: str, results: str, seeds, methods, steps: int = STEPS,
+                      gail_form: str | None = None) -> list[str]:
+    """Fill missing `train` cells from finished cells of another experiment that are the same run
+    (proctor/cells.py `adopt_cells`); returns the paths written."""
+    from proctor.cells import adopt_cells, up_vs_train_config
+
+    targets = []
+    for seed in seeds:
+        for method in methods:
+            cell = {"topology": "train", "method": method, "seed": seed, "task": TASK, "steps": steps,
+                    **({"gail_form": gail_form} if gail_form else {})}
+            path = experiment_dir(results, gail_form) / "cells" / f"{cell_key('train', method, seed)}.json"
+            targets.append((up_vs_train_config(cell), path, {"cell": cell, "wall_s": None}))
+    return adopt_cells(targets, Path(source))
+
+
 def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
     """The table (final return mean ± std per method and topology, seeds, human steps) and the plot."""
     out_dir = experiment_dir(results, gail_form)
@@ -149,6 +165,9 @@ def main(argv=None) -> int:
     parser.add_argument("--results", default="results")
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--adopt", default=None, metavar="DIR",
+                        help="first fill missing `train` cells from the finished cells in DIR that are the same run "
+                             "(equal resolved config; e.g. results/ablations/cells for a form's ablation runs)")
     parser.add_argument("--gail-form", choices=sorted(GAIL_FORMS), default=None,
                         help="GAIL-SAC's form in both topologies (default: LearnerConfig's); its own "
                              "cells under results/up-vs-train/forms/FORM/")
@@ -156,9 +175,13 @@ def main(argv=None) -> int:
     unknown = set(args.topologies.split(",")) - set(TOPOLOGIES + EXTRA_TOPOLOGIES)
     if unknown:
         parser.error(f"unknown topologies {sorted(unknown)}: choose from {', '.join(TOPOLOGIES + EXTRA_TOPOLOGIES)}")
+    seeds, methods = [int(s) for s in args.seeds.split(",")], args.methods.split(",")
+    if args.adopt:
+        for path in adopt_train_cells(args.adopt, args.results, seeds, methods, args.steps, args.gail_form):
+            print(f"[up-vs-train] adopted {path}", flush=True)
     todo = []
-    for seed in (int(s) for s in args.seeds.split(",")):
-        for method in args.methods.split(","):
+    for seed in seeds:
+        for method in methods:
             for topology in args.topologies.split(","):
                 if not (experiment_dir(args.results, args.gail_form) / "cells" / f"{cell_key(topology, method, seed)}.json").exists():
                     todo.append((topology, method, seed))

@@ -45,3 +45,23 @@ def test_an_unknown_gail_form_is_refused_by_name(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--gail-form", "human_shar", "--aggregate-only"])
     assert exc.value.code == 2 and "human_shar" in capsys.readouterr().err
+
+
+def test_a_forms_train_cells_are_adopted_from_its_ablation_runs(tmp_path):
+    """`--adopt DIR` takes a `train` cell from a finished cell of another experiment that is the same run."""
+    from proctor.cells import write_record
+    from proctor.up_vs_train import adopt_train_cells
+    from proctor.variants import train_config
+
+    source = tmp_path / "ablations"
+    for seed, variant in ((0, "share_entropy_target"), (1, "human_share")):
+        cell = {"variant": variant, "task": "active_track", "seed": seed}
+        write_record(source / f"{variant}-active_track-s{seed}.json",
+                     {"cell": cell, "summary": {"final_return": 180.0 + seed}, "rows": [], "commit": "abc1234",
+                      "finished": "2026-12-15T00:00:00"}, train_config(cell))
+    written = adopt_train_cells(str(source), str(tmp_path), [0, 1], ["gail_sac"], gail_form="share_entropy_target")
+    cells = tmp_path / "up-vs-train/forms/share_entropy_target/cells"
+    assert written == [str(cells / "train-gail_sac-s0.json")]  # seed 1's source is another form: not the same run
+    record = json.loads((cells / "train-gail_sac-s0.json").read_text())
+    assert record["cell"]["gail_form"] == "share_entropy_target" and record["summary"]["final_return"] == 180.0
+    assert record["adopted_from"].endswith("share_entropy_target-active_track-s0.json")
