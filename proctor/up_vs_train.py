@@ -140,7 +140,7 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
             finals = [r["rows"][-1]["return_mean"] if r["rows"] else float("nan") for r in recs]
             human = [r["summary"].get("human_steps") for r in recs]
             last = [r["summary"].get("last_human_env_step") for r in recs]
-            commits = sorted({r["commit"] for r in recs})
+            commits = sorted({r["commit"][:7] + ("-dirty" if r["commit"].endswith("-dirty") else "") for r in recs})
             table[f"{method}/{topology}"] = {"seeds": [r["cell"]["seed"] for r in recs], "final": finals}
             lines.append(f"| {method} | {topology} | {','.join(str(r['cell']['seed']) for r in recs)} | "
                          f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
