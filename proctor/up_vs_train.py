@@ -40,12 +40,16 @@ ACTORS = {"up": 2, "up1": 1}
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def short_commit(sha: str) -> str:
+    """A commit as the tables show it: 7 hex digits, with "-dirty" kept ("unknown" stays)."""
+    return sha if sha == "unknown" else sha[:7] + ("-dirty" if sha.endswith("-dirty") else "")
+
+
 def git_commit() -> str:
     """The running code's commit, short, with "-dirty" when it has uncommitted changes."""
     from proctor.cells import git_commit as full_commit
 
-    sha = full_commit()
-    return sha if sha == "unknown" else sha[:7] + ("-dirty" if sha.endswith("-dirty") else "")
+    return short_commit(full_commit())
 
 
 def cell_key(topology: str, method: str, seed: int) -> str:
@@ -58,6 +62,17 @@ def experiment_dir(base: str, gail_form: str | None = None) -> Path:
     return Path(base) / "up-vs-train" / ("forms/" + gail_form if gail_form else "")
 
 
+def cell_spec(topology: str, method: str, seed: int, steps: int = STEPS, gail_form: str | None = None) -> dict:
+    """The `cell` a record stores (a named GAIL-SAC form only when one is asked for)."""
+    return {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps,
+            **({"gail_form": gail_form} if gail_form else {})}
+
+
+def cell_path(results: str, topology: str, method: str, seed: int, gail_form: str | None = None) -> Path:
+    """Where a finished cell's record is kept."""
+    return experiment_dir(results, gail_form) / "cells" / f"{cell_key(topology, method, seed)}.json"
+
+
 def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS,
              commit: str | None = None, gail_form: str | None = None) -> str:
     """Run one cell to the end and store its summary and metrics rows with `commit`, the code that
@@ -65,8 +80,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     from common.evaluation import read_metrics
 
     key = cell_key(topology, method, seed)
-    cell = {"topology": topology, "method": method, "seed": seed, "task": TASK, "steps": steps,
-            **({"gail_form": gail_form} if gail_form else {})}
+    cell = cell_spec(topology, method, seed, steps, gail_form)
     run_dir = experiment_dir(runs, gail_form) / key
     t0 = time.time()
     cfg = None  # an `up` cell is not a `proctor train` run: it stores no identity
@@ -101,8 +115,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
     record = {"cell": cell,
               "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    path = experiment_dir(results, gail_form) / "cells" / f"{key}.json"
-    write_record(path, record, cfg)
+    write_record(cell_path(results, topology, method, seed, gail_form), record, cfg)
     return key
 
 
@@ -115,10 +128,9 @@ def adopt_train_cells(source: str, results: str, seeds, methods, steps: int = ST
     targets = []
     for seed in seeds:
         for method in methods:
-            cell = {"topology": "train", "method": method, "seed": seed, "task": TASK, "steps": steps,
-                    **({"gail_form": gail_form} if gail_form else {})}
-            path = experiment_dir(results, gail_form) / "cells" / f"{cell_key('train', method, seed)}.json"
-            targets.append((up_vs_train_config(cell), path, {"cell": cell, "wall_s": None}))
+            cell = cell_spec("train", method, seed, steps, gail_form)
+            targets.append((up_vs_train_config(cell), cell_path(results, "train", method, seed, gail_form),
+                            {"cell": cell, "wall_s": None}))
     return adopt_cells(targets, Path(source))
 
 
@@ -140,7 +152,7 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
             finals = [r["rows"][-1]["return_mean"] if r["rows"] else float("nan") for r in recs]
             human = [r["summary"].get("human_steps") for r in recs]
             last = [r["summary"].get("last_human_env_step") for r in recs]
-            commits = sorted({r["commit"][:7] + ("-dirty" if r["commit"].endswith("-dirty") else "") for r in recs})
+            commits = sorted({short_commit(r["commit"]) for r in recs})
             table[f"{method}/{topology}"] = {"seeds": [r["cell"]["seed"] for r in recs], "final": finals}
             lines.append(f"| {method} | {topology} | {','.join(str(r['cell']['seed']) for r in recs)} | "
                          f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
@@ -183,7 +195,7 @@ def main(argv=None) -> int:
     for seed in seeds:
         for method in methods:
             for topology in args.topologies.split(","):
-                if not (experiment_dir(args.results, args.gail_form) / "cells" / f"{cell_key(topology, method, seed)}.json").exists():
+                if not cell_path(args.results, topology, method, seed, args.gail_form).exists():
                     todo.append((topology, method, seed))
     if not args.aggregate_only and todo:
         print(f"[up-vs-train] {len(todo)} cell(s) to run, {args.jobs} at a time", flush=True)
