@@ -124,6 +124,10 @@ class LearnerConfig:
     """lower bound of log α after each temperature step; None: unbounded"""
     log_alpha_max: float | None = None
     """upper bound of log α after each temperature step (bounds α's run-away); None: unbounded"""
+    backup_entropy: bool = True
+    """the critic's TD target carries the entropy term −α log π(a'|s') (Eq. 2, soft Q); False drops
+    it (y = r + γ min Q̄), as RLPD's and jaxrl's `backup_entropy=False`: Q then values the reward
+    alone and α acts in the actor's objective only"""
     gail_action: str = "sample"
     """action the GAIL term scores: "sample" is ã ~ π(·|s) reparameterised (Eq. 12), so −log D's
     gradient reaches σ too; "mean" is the deterministic tanh(μ(s)), as Eq. 9's π(s) in IA-SAC's BC
@@ -138,8 +142,9 @@ class LearnerConfig:
     """which GAIL-SAC (method gail_sac) of GAIL_FORMS: human_share (the default, the GAIL-SAC study's
     best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
     paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
-    entropy target to −6, share_entropy_target both that and the share. A field the form sets but
-    that is given explicitly keeps its given value"""
+    entropy target to −6, share_entropy_target both that and the share; no_entropy_backup drops
+    −α log π from the critic's target (backup_entropy False), share_no_backup both that and the
+    share. A field the form sets but that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1
@@ -811,7 +816,7 @@ class Learner:
         self._x_act.copy_(a_next)
         self._run_qt.forward(x)
         q_next = self._q_out.amin(0)
-        y = td_target(reward, terminated, q_next, logp_next, alpha, cfg.gamma)
+        y = td_target(reward, terminated, q_next, logp_next, alpha if cfg.backup_entropy else 0.0, cfg.gamma)
         self._x_obs.copy_(obs)
         self._x_act.copy_(action)
         self._run_q.forward(x)

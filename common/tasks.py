@@ -30,6 +30,8 @@ GAIL_FORMS: dict[str, dict] = {
     "human_share": {"human_share": 0.5},  # half of each SAC batch from R_E (RLPD's symmetric sampling)
     "entropy_target": {"target_entropy": -6.0},  # an entropy target of −6 (twice −act_dim): α's run-away slowed
     "share_entropy_target": {"human_share": 0.5, "target_entropy": -6.0},  # both
+    "no_entropy_backup": {"backup_entropy": False},  # the critic's target without −α log π (Q of the reward)
+    "share_no_backup": {"human_share": 0.5, "backup_entropy": False},  # the default with that
 }
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an

@@ -88,6 +88,16 @@ VARIANTS: dict[str, Variant] = {
                                     "critic on the operator's actions, the target keeps α and so the soft Q bounded "
                                     "(human_share's α is 3.0 and mean Q −150 at 10,000 steps, still climbing).",
                                     dict(GAIL_FORMS["share_entropy_target"])),
+    "no_entropy_backup": Variant("The soft Q drifts negative as α climbs (human_share, up seed 0: mean Q +1.4 -> -86.5 "
+                                 "over 3,000-10,000 steps with α 0.61 -> 0.97 and the entropy at -6.5): the target's "
+                                 "-α log π term, not the reward, comes to set Q, and it is largest where the imitation "
+                                 "term holds π narrowest, on the operator's states; a critic of the reward alone "
+                                 "(RLPD's backup_entropy=False) leaves α in the actor's objective only.",
+                                 dict(GAIL_FORMS["no_entropy_backup"])),
+    "share_no_backup": Variant("The default (human_share) with the critic's target of the reward alone "
+                               "(no_entropy_backup): does dropping the entropy backup stop the late collapse of "
+                               "some seeds (2 of 5 `up` seeds of the default)?",
+                               dict(GAIL_FORMS["share_no_backup"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,

@@ -209,6 +209,32 @@ def test_hand_written_gradients_match_autograd(method):
         check(loss_d, list(pre.disc.parameters()), [p.grad for p in learner.disc.parameters()])
 
 
+@pytest.mark.parametrize("backup_entropy", [True, False])
+def test_critic_target_carries_the_entropy_term_only_with_backup_entropy(backup_entropy):
+    """backup_entropy=False drops −α log π(a'|s') from the TD target: the critic's gradient is that of
+    y = r + γ min Q̄ (and differs from the soft target's, so the flag is not a no-op)."""
+    cfg = LearnerConfig(method="gail_sac", backup_entropy=backup_entropy, **{**SMALL, "disc_min_human": 1})
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(64, 0.3, seed=5))
+    learner.update(3)
+    pre = Learner(OBS, ACT, cfg)
+    pre.load_state_dict(learner.state_dict())
+    d = _replicate_draws(pre, "gail_sac")
+    learner.update(1)
+    b, eps = d["all"], d["eps"]
+    alpha = pre.log_alpha.detach().exp()
+    with torch.no_grad():
+        a_next, lp_next, _ = pre.actor.sample(b["next_obs"], eps[1])
+        q_next = pre.critic_target(b["next_obs"], a_next).amin(0)
+    params = list(pre.critic.parameters())
+    got = [p.grad for p in learner.critic.parameters()]
+    for a, should_match in ((alpha, backup_entropy), (0.0, not backup_entropy)):
+        y = td_target(b["reward"], b["terminated"], q_next, lp_next, a, cfg.gamma)
+        grads = torch.autograd.grad(critic_loss(pre.critic(b["obs"], b["action"]), y), params)
+        close = all(torch.allclose(g, h, rtol=1e-4, atol=1e-6) for g, h in zip(grads, got))
+        assert close == should_match
+
+
 def test_direct_fused_adam_step_equals_optimizer_step():
     from common.learner import _FusedAdamStep
 
