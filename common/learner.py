@@ -128,6 +128,10 @@ class LearnerConfig:
     """the critic's TD target carries the entropy term −α log π(a'|s') (Eq. 2, soft Q); False drops
     it (y = r + γ min Q̄), as RLPD's and jaxrl's `backup_entropy=False`: Q then values the reward
     alone and α acts in the actor's objective only"""
+    critic_layer_norm: bool = False
+    """normalise each hidden layer of both critics (and their targets) over its width before the
+    ReLU (common.nets.DenseStack layer_norm), as RLPD's critics: bounds Q's extrapolation to actions
+    and states the replay barely covers (a small R_E sampled at a fixed share); False: plain MLPs"""
     gail_action: str = "sample"
     """action the GAIL term scores: "sample" is ã ~ π(·|s) reparameterised (Eq. 12), so −log D's
     gradient reaches σ too; "mean" is the deterministic tanh(μ(s)), as Eq. 9's π(s) in IA-SAC's BC
@@ -144,7 +148,8 @@ class LearnerConfig:
     paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
     entropy target to −6, share_entropy_target both that and the share; no_entropy_backup drops
     −α log π from the critic's target (backup_entropy False), share_no_backup both that and the
-    share. A field the form sets but that is given explicitly keeps its given value"""
+    share; share_layer_norm is the share with layer-normalised critics (critic_layer_norm). A field
+    the form sets but that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1
@@ -499,7 +504,7 @@ class Learner:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.actor = Actor(obs_dim, act_dim, cfg.hidden)
-            self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
+            self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden, layer_norm=cfg.critic_layer_norm)
             self.disc = Discriminator(obs_dim, act_dim, cfg.hidden)
         for module in (self.actor, self.critic, self.disc):
             module.to(dev)  # initialised on the CPU: the same weights on every device

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
+LN_EPS = 1e-5  # the variance floor of DenseStack's layer norm (torch's default)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _LOG_2 = math.log(2.0)
 
@@ -66,18 +67,24 @@ class EnsembleLinear(nn.Module):
 
 
 class DenseStack(nn.Module):
-    """`n` independent MLPs in_dim -> hidden... -> out_dim with ReLUs between layers."""
+    """`n` independent MLPs in_dim -> hidden... -> out_dim with ReLUs between layers.
 
-    def __init__(self, in_dim: int, hidden: Sequence[int], out_dim: int, n: int = 1):
+    layer_norm: each hidden layer's pre-activation is normalised over its width (LayerNorm without
+    a learned scale or shift, ε = LN_EPS) before the ReLU, as RLPD's critics (Ball et al. 2023): the
+    features stay on the unit scale, which bounds how far Q can extrapolate to unseen actions.
+    """
+
+    def __init__(self, in_dim: int, hidden: Sequence[int], out_dim: int, n: int = 1, layer_norm: bool = False):
         super().__init__()
         self.n, self.in_dim, self.out_dim, self.hidden = n, in_dim, out_dim, tuple(hidden)
+        self.layer_norm = bool(layer_norm)
         dims = [in_dim, *hidden, out_dim]
         self.layers = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x [B, in] (shared by all members) -> [n, B, out]."""
         last = len(self.layers) - 1
-        if self.n == 1:  # plain addmm: cheaper than a batch of one
+        if self.n == 1 and not self.layer_norm:  # plain addmm: cheaper than a batch of one
             for i, layer in enumerate(self.layers):
                 x = torch.addmm(layer.bias[0], x, layer.weight[0])
                 if i < last:
@@ -87,6 +94,8 @@ class DenseStack(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < last:
+                if self.layer_norm:
+                    x = F.layer_norm(x, (x.shape[-1],), eps=LN_EPS)
                 x = torch.relu_(x)
         return x
 
@@ -118,10 +127,11 @@ class Actor(nn.Module):
 class TwinCritic(nn.Module):
     """Q_1, Q_2 as one ensemble of `n` MLPs on [obs, act]; forward returns [n, B]."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2,
+                 layer_norm: bool = False):
         super().__init__()
         self.n = n
-        self.net = DenseStack(obs_dim + act_dim, hidden, 1, n)
+        self.net = DenseStack(obs_dim + act_dim, hidden, 1, n, layer_norm=layer_norm)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
@@ -167,16 +177,22 @@ class StackRunner:
 
     def __init__(self, stack: DenseStack, batch: int, buffers: "StackRunner | None" = None):
         self.stack, self.n = stack, stack.n
+        self.ln = stack.layer_norm
+        self._single = self.n == 1 and not self.ln  # a single MLP without layer norm runs as plain mm/addmm
         self.W = [layer.weight.detach() for layer in stack.layers]  # [n, in, out]
         self.WT = [w.transpose(1, 2) for w in self.W]
         self.b = [layer.bias.detach() for layer in stack.layers]  # [n, 1, out]
         if buffers is not None:  # share activation buffers with another runner of the same shapes
             self.acts, self.gin, self.gx = buffers.acts, buffers.gin, buffers.gx
+            self.zn, self.rstd = buffers.zn, buffers.rstd
         else:
             device = self.W[0].device
             self.acts = [torch.empty(self.n, batch, layer.out_dim, device=device) for layer in stack.layers]
             self.gin = [torch.empty(self.n, batch, layer.in_dim, device=device) for layer in stack.layers]
             self.gx = torch.empty(batch, stack.in_dim, device=device)
+            hidden = stack.layers[:-1] if self.ln else []  # layer norm: normalised pre-activations, 1/σ
+            self.zn = [torch.empty(self.n, batch, layer.out_dim, device=device) for layer in hidden]
+            self.rstd = [torch.empty(self.n, batch, 1, device=device) for layer in hidden]
         self.x: torch.Tensor | None = None
         self._grads: list[tuple[torch.Tensor, torch.Tensor]] | None = None  # (dW, db) buffers, see `_grad_buffers`
         self._view_cache: dict = {}  # rows -> views of the buffers (see `_views`)
@@ -184,7 +200,7 @@ class StackRunner:
         # per member k: (last layer's weight column, transposed weights, activations), for input_grad_routed
         self._members = [(self.W[-1][k][:, 0], [wt[k] for wt in self.WT], [a[k] for a in self.acts])
                          for k in range(self.n)]
-        if self.n == 1:  # 2-D views taken once: a single MLP runs as plain mm/addmm
+        if self._single:  # 2-D views taken once: a single MLP runs as plain mm/addmm
             self.W1, self.WT1 = [w[0] for w in self.W], [w[0] for w in self.WT]
             self.b1 = [b[0, 0] for b in self.b]
             self.acts1, self.gin1 = [a[0] for a in self.acts], [g[0] for g in self.gin]
@@ -192,7 +208,7 @@ class StackRunner:
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Outputs [n, B, out] of the members for a shared input x [B, in] (kept for `backward`)."""
-        if self.n == 1:
+        if self._single:
             return self._forward1(x)
         self.x = h = x.unsqueeze(0).expand(self.n, -1, -1)
         last = len(self.W) - 1
@@ -200,7 +216,13 @@ class StackRunner:
             out = self.acts[i]
             torch.baddbmm(self.b[i], h, self.W[i], out=out)
             if i < last:
-                out.clamp_(min=0.0)
+                if self.ln:
+                    zn, _, rstd = torch.native_layer_norm(out, (out.shape[-1],), None, None, LN_EPS)
+                    self.zn[i].copy_(zn)
+                    self.rstd[i].copy_(rstd)
+                    torch.clamp(zn, min=0.0, out=out)
+                else:
+                    out.clamp_(min=0.0)
             h = out
         return h
 
@@ -213,7 +235,7 @@ class StackRunner:
         rows: back-propagate through these batch rows of the forward only (g has that many rows);
         the loss is taken not to depend on the other rows.
         """
-        if self.n == 1:
+        if self._single:
             return self._backward1(g[0], weight_grads, input_grad, accumulate, rows)
         grads = self._grad_buffers() if weight_grads else None
         h, h_t, gin, gx = self._views(rows)
@@ -236,6 +258,8 @@ class StackRunner:
                 torch.bmm(g, self.WT[i], out=gi)
             if i > 0:  # through the ReLU that produced h_in: zero where it was inactive (in place)
                 torch.ops.aten.threshold_backward.grad_input(gi, h[i], 0.0, grad_input=gi)
+                if self.ln:  # and the layer norm before it
+                    _layer_norm_backward_(gi, self._rows_of(self.zn[i - 1], rows), self._rows_of(self.rstd[i - 1], rows))
             g = gi
         return torch.sum(g, 0, out=gx)
 
@@ -253,7 +277,7 @@ class StackRunner:
         key = None if rows is None else (rows.start, rows.stop, rows.step)
         views = self._view_cache.get(key)
         if views is None:
-            acts, gin = (self.acts1, self.gin1) if self.n == 1 else (self.acts, self.gin)
+            acts, gin = (self.acts1, self.gin1) if self._single else (self.acts, self.gin)
             h = [None] + [self._rows_of(a, rows) for a in acts[:-1]]
             h_t = [None] + [t.t() if t.dim() == 2 else t.transpose(1, 2) for t in h[1:]]
             views = (h, h_t, [self._rows_of(gi, rows) for gi in gin], self._rows_of(self.gx, rows))
@@ -267,7 +291,7 @@ class StackRunner:
             layers = self.stack.layers
             if any(layer.weight.grad is None or layer.bias.grad is None for layer in layers):
                 raise RuntimeError("StackRunner.backward with weight_grads needs attach_grads(module) first")
-            if self.n == 1:
+            if self._single:
                 self._grads = [(layer.weight.grad[0], layer.bias.grad[0, 0]) for layer in layers]
             else:
                 self._grads = [(layer.weight.grad, layer.bias.grad) for layer in layers]
@@ -329,9 +353,20 @@ class StackRunner:
                 if i == last:  # d(scale·out)/d(h_in) = scale·w_last, the same row for every sample
                     w = (w_last * scale).expand(len(rows), -1)
                     g = torch.ops.aten.threshold_backward(w, h_in, 0.0) if h_in is not None else w.clone()
-                    continue
-                g = torch.mm(g, WT[i])
-                if h_in is not None:
-                    torch.ops.aten.threshold_backward.grad_input(g, h_in, 0.0, grad_input=g)
+                else:
+                    g = torch.mm(g, WT[i])
+                    if h_in is not None:
+                        torch.ops.aten.threshold_backward.grad_input(g, h_in, 0.0, grad_input=g)
+                if h_in is not None and self.ln:
+                    _layer_norm_backward_(g, self.zn[i - 1][k].index_select(0, rows),
+                                          self.rstd[i - 1][k].index_select(0, rows))
             gx.index_copy_(0, rows, g)
         return gx
+
+
+def _layer_norm_backward_(g: torch.Tensor, zn: torch.Tensor, rstd: torch.Tensor) -> torch.Tensor:
+    """In place: g = dL/dzn of zn = (z − mean z)·rstd (no affine) becomes dL/dz,
+    rstd·(g − mean g − zn·mean(g·zn)), means over the last (feature) dimension."""
+    m2 = (g * zn).mean(-1, keepdim=True)
+    g.sub_(g.mean(-1, keepdim=True)).sub_(zn * m2).mul_(rstd)
+    return g

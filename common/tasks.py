@@ -32,6 +32,7 @@ GAIL_FORMS: dict[str, dict] = {
     "share_entropy_target": {"human_share": 0.5, "target_entropy": -6.0},  # both
     "no_entropy_backup": {"backup_entropy": False},  # the critic's target without −α log π (Q of the reward)
     "share_no_backup": {"human_share": 0.5, "backup_entropy": False},  # the default with that
+    "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
 }
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an

@@ -76,11 +76,20 @@ def run_identity(cfg) -> dict:
     return json.loads(json.dumps(d))
 
 
+#: LearnerConfig fields added after identities were first stored, with the value that is the
+#: learner's behaviour from before they existed: a stored identity without one ran with that value
+LATER_LEARNER_FIELDS = {"backup_entropy": True, "critic_layer_norm": False}
+
+
 def stored_identity(record: dict) -> dict | None:
-    """The identity of the run a finished record holds: as stored, or for an older record resolved
-    again with the learner default of its time (LEGACY_GAIL_FORM); None if it is no `proctor train` run."""
+    """The identity of the run a finished record holds: as stored (completed with LATER_LEARNER_FIELDS),
+    or for an older record resolved again with the learner default of its time (LEGACY_GAIL_FORM);
+    None if it is no `proctor train` run."""
     if "identity" in record:
-        return record["identity"]
+        ident = json.loads(json.dumps(record["identity"]))
+        for name, value in LATER_LEARNER_FIELDS.items():
+            ident["learner"].setdefault(name, value)
+        return ident
     cfg = source_config(record)
     if cfg is None:
         return None

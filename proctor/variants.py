@@ -98,6 +98,12 @@ VARIANTS: dict[str, Variant] = {
                                "(no_entropy_backup): does dropping the entropy backup stop the late collapse of "
                                "some seeds (2 of 5 `up` seeds of the default)?",
                                dict(GAIL_FORMS["share_no_backup"])),
+    "share_layer_norm": Variant("The share is RLPD's symmetric sampling without RLPD's layer-normalised critics, "
+                                "which RLPD needs to keep Q from diverging on the few, repeated offline samples: "
+                                "on GauzeRetrieve human_share seed 0's mean Q turns and diverges (-800 at 22,000 "
+                                "steps, +30,700 at 40,000) as the success falls from 0.92 to 0 once R_E stops "
+                                "growing; the default with layer norm in both critics.",
+                                dict(GAIL_FORMS["share_layer_norm"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,

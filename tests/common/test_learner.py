@@ -166,10 +166,12 @@ def test_update_applies_the_loss_terms(method):
     assert m["updates"] == learner.policy_version == 1
 
 
+@pytest.mark.parametrize("critic_layer_norm", [False, True], ids=["plain", "critic_layer_norm"])
 @pytest.mark.parametrize("method", ["sac", "ia_sac", "gail_sac"])
-def test_hand_written_gradients_match_autograd(method):
-    """The update's hand-written backward passes give autograd's gradients of the same losses."""
-    cfg = LearnerConfig(method=method, **{**SMALL, "disc_min_human": 1})
+def test_hand_written_gradients_match_autograd(method, critic_layer_norm):
+    """The update's hand-written backward passes give autograd's gradients of the same losses, with
+    plain and with layer-normalised critics."""
+    cfg = LearnerConfig(method=method, critic_layer_norm=critic_layer_norm, **{**SMALL, "disc_min_human": 1})
     learner = Learner(OBS, ACT, cfg)
     learner.ingest(transitions(64, 0.0 if method == "sac" else 0.3, seed=5))
     learner.update(3)  # past the first steps, so Adam state and D are non-trivial

@@ -89,14 +89,16 @@ def test_polyak_update_hand_computation():
 # --- StackRunner: the hand-written passes against autograd ---
 
 
+@pytest.mark.parametrize("layer_norm", [False, True])
 @pytest.mark.parametrize("n,out_dim", [(1, 1), (2, 1), (1, 4), (2, 3)])
-def test_stack_runner_backward_matches_autograd_with_and_without_rows(n, out_dim):
+def test_stack_runner_backward_matches_autograd_with_and_without_rows(n, out_dim, layer_norm):
     """Weight and input gradients of the runner equal autograd's, on all rows and on a row slice
-    (its cached views), including width-1 outputs, whose input gradient is an outer product."""
+    (its cached views), including width-1 outputs, whose input gradient is an outer product, with
+    and without the hidden layers' layer norm."""
     from common.nets import DenseStack, StackRunner, attach_grads
 
     torch.manual_seed(0)
-    stack = DenseStack(5, (7, 6), out_dim, n)
+    stack = DenseStack(5, (7, 6), out_dim, n, layer_norm=layer_norm)
     attach_grads(stack)
     runner = StackRunner(stack, 12)
     params = list(stack.parameters())
@@ -113,6 +115,44 @@ def test_stack_runner_backward_matches_autograd_with_and_without_rows(n, out_dim
         torch.testing.assert_close(gx, expected[0], rtol=1e-5, atol=1e-6)
         for got, want in zip(ours, expected[1:]):
             torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_layer_norm_stack_normalises_each_hidden_pre_activation():
+    """With layer_norm each hidden layer's features are relu((z − mean z)/σ(z)): a huge input scale
+    leaves the output bounded, where the plain stack's output grows with it."""
+    from common.nets import DenseStack
+
+    torch.manual_seed(0)
+    plain, normed = DenseStack(4, (16, 16), 1, 2), DenseStack(4, (16, 16), 1, 2, layer_norm=True)
+    normed.load_state_dict(plain.state_dict())
+    x = torch.randn(32, 4)
+    with torch.no_grad():
+        grow = plain(1e4 * x).abs().max() / plain(x).abs().max()
+        bounded = normed(1e4 * x).abs().max()
+        h = torch.nn.functional.layer_norm(torch.baddbmm(normed.layers[0].bias, x.expand(2, -1, -1),
+                                                         normed.layers[0].weight), (16,)).relu()
+        h = torch.nn.functional.layer_norm(normed.layers[1](h), (16,)).relu()
+        torch.testing.assert_close(normed(x), normed.layers[2](h))
+    assert grow > 100
+    w_last = normed.layers[2].weight.abs().sum(1).max() * 16 ** 0.5 + normed.layers[2].bias.abs().max()
+    assert bounded <= w_last
+
+
+def test_stack_runner_routed_input_grad_matches_autograd_with_layer_norm():
+    """input_grad_routed (the actor's gradient through min_i Q_i) equals autograd's with layer norm."""
+    from common.nets import DenseStack, StackRunner
+
+    torch.manual_seed(1)
+    stack = DenseStack(5, (7, 6), 1, 2, layer_norm=True)
+    runner = StackRunner(stack, 10)
+    x = torch.randn(10, 5)
+    with torch.no_grad():
+        q, which = runner.forward(x).squeeze(2).min(0)
+        gx = runner.input_grad_routed(which, -0.1).clone()
+    xr = x.clone().requires_grad_(True)
+    q_auto = stack(xr).squeeze(2).amin(0)
+    torch.testing.assert_close(q_auto, q)
+    torch.testing.assert_close(gx, torch.autograd.grad(-0.1 * q_auto.sum(), xr)[0], rtol=1e-5, atol=1e-6)
 
 
 def test_stack_runner_weight_grads_need_attached_buffers():

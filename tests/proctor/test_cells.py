@@ -82,3 +82,25 @@ def test_a_record_is_the_run_its_code_resolved_not_what_the_defaults_say_now(tmp
     record = json.loads(stored.read_text())
     assert record["identity"] == run_identity(TrainConfig(**cell, gail_form="human_share"))
     assert stored_identity(record) == record["identity"]
+
+
+def test_an_identity_stored_before_a_learner_field_existed_ran_that_fields_old_behaviour(tmp_path):
+    """A record stored before backup_entropy / critic_layer_norm existed is adopted by the run that
+    sets them to the behaviour of its time, and by no run that changes them."""
+    import json
+
+    from proctor.cells import LATER_LEARNER_FIELDS, adopt_cells, write_record
+
+    cell = {"task": "active_track", "method": "gail_sac", "budget": 500, "seed": 0, "steps": 10_000,
+            "eval_every": 100, "eval_episodes": 5}
+    now = TrainConfig(**cell, gail_form="human_share")
+    old_identity = run_identity(now)
+    for name in LATER_LEARNER_FIELDS:
+        del old_identity["learner"][name]
+    write_record(tmp_path / "src" / "old.json", {"cell": cell, "summary": {}, "rows": [], "commit": "abc1234",
+                                                "finished": "2026-12-15T00:00:00", "identity": old_identity})
+    for form, adopted in (("human_share", True), ("share_no_backup", False), ("share_layer_norm", False)):
+        target = tmp_path / form / "gail_sac-b500-s0.json"
+        written = adopt_cells([(TrainConfig(**cell, gail_form=form), target, {"cell": cell})], tmp_path / "src")
+        assert bool(written) == adopted, form
+    assert json.loads((tmp_path / "human_share" / "gail_sac-b500-s0.json").read_text())["identity"] == run_identity(now)
