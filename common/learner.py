@@ -148,7 +148,8 @@ class LearnerConfig:
     paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
     entropy target to −6, share_entropy_target both that and the share; no_entropy_backup drops
     −α log π from the critic's target (backup_entropy False), share_no_backup both that and the
-    share; share_layer_norm is the share with layer-normalised critics (critic_layer_norm). A field
+    share; share_layer_norm is the share with layer-normalised critics (critic_layer_norm);
+    share_d_regularised the share with D's label smoothing 0.1 and gradient penalty 10. A field
     the form sets but that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""

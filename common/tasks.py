@@ -33,6 +33,8 @@ GAIL_FORMS: dict[str, dict] = {
     "no_entropy_backup": {"backup_entropy": False},  # the critic's target without −α log π (Q of the reward)
     "share_no_backup": {"human_share": 0.5, "backup_entropy": False},  # the default with that
     "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
+    # the default with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
+    "share_d_regularised": {"human_share": 0.5, "disc_label_smoothing": 0.1, "disc_grad_penalty": 10.0},
 }
 
 #: seconds per env step of the simulated dVRK tasks (20 Hz, SurRoL's control rate): the pace of an

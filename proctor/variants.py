@@ -104,6 +104,12 @@ VARIANTS: dict[str, Variant] = {
                                 "steps, +30,700 at 40,000) as the success falls from 0.92 to 0 once R_E stops "
                                 "growing; the default with layer norm in both critics.",
                                 dict(GAIL_FORMS["share_layer_norm"])),
+    "share_d_regularised": Variant("α climbs at Adam's full rate (log α +lr per update) in every form with an "
+                                   "unregularised D, because D trained every update on a fixed R_E grows its "
+                                   "logits without bound (d_agent 0.04 -> 0.006, the imitation loss 6 -> 25 over "
+                                   "3,000-10,000 steps) and −log D's pull holds the entropy below any target; only "
+                                   "d_regularised stopped α (0.08) but lacked the share's critic; the two together.",
+                                   dict(GAIL_FORMS["share_d_regularised"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,
