@@ -149,7 +149,8 @@ class LearnerConfig:
     entropy target to −6, share_entropy_target both that and the share; no_entropy_backup drops
     −α log π from the critic's target (backup_entropy False), share_no_backup both that and the
     share; share_layer_norm is the share with layer-normalised critics (critic_layer_norm);
-    share_d_regularised the share with D's label smoothing 0.1 and gradient penalty 10. A field
+    share_d_regularised the share with D's label smoothing 0.1 and gradient penalty 10;
+    share_mean_action the share with the GAIL term on the mean action (gail_action "mean"). A field
     the form sets but that is given explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""

@@ -34,6 +34,8 @@ GAIL_FORMS: dict[str, dict] = {
     "share_no_backup": {"human_share": 0.5, "backup_entropy": False},  # the default with that
     "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
     # the default with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
+    # the default with the GAIL term on the mean action tanh(μ(s)), as IA-SAC's BC term: σ left to α
+    "share_mean_action": {"human_share": 0.5, "gail_action": "mean"},
     "share_d_regularised": {"human_share": 0.5, "disc_label_smoothing": 0.1, "disc_grad_penalty": 10.0},
 }
 

@@ -110,6 +110,13 @@ VARIANTS: dict[str, Variant] = {
                                    "3,000-10,000 steps) and −log D's pull holds the entropy below any target; only "
                                    "d_regularised stopped α (0.08) but lacked the share's critic; the two together.",
                                    dict(GAIL_FORMS["share_d_regularised"])),
+    "share_mean_action": Variant("In every run α climbs at Adam's full rate (log α about +lr per update: GauzeRetrieve "
+                                 "share_layer_norm seed 0 0.9 -> 35 over 2,000-19,000 steps) because −log D(s, ã) "
+                                 "on the sampled ã pulls σ below the entropy target, and D sharpens without bound "
+                                 "on a fixed R_E; scoring tanh(μ(s)) instead leaves σ to α, as IA-SAC's BC term "
+                                 "does (α 0.06-0.09 on both tasks). gail_mean_action tested it without the share "
+                                 "(α 0.11, but 169.5); this is the share with it.",
+                                 dict(GAIL_FORMS["share_mean_action"])),
     "combo": Variant("The fixes together: D from 32 human steps, every 100 env steps × 10, on actions within "
                      "±0.95; α ≤ 0.2; 50 % of each SAC batch from R_E.",
                      dict(_SCHEDULE, disc_min_human=32, disc_action_clip=0.05, log_alpha_max=_ALPHA_CAP,
