@@ -146,12 +146,12 @@ class LearnerConfig:
     """which GAIL-SAC (method gail_sac) of GAIL_FORMS: human_share (the default, the GAIL-SAC study's
     best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
     paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
-    entropy target to −6, share_entropy_target both that and the share; no_entropy_backup drops
-    −α log π from the critic's target (backup_entropy False), share_no_backup both that and the
-    share; share_layer_norm is the share with layer-normalised critics (critic_layer_norm);
-    share_d_regularised the share with D's label smoothing 0.1 and gradient penalty 10;
-    share_mean_action the share with the GAIL term on the mean action (gail_action "mean"). A field
-    the form sets but that is given explicitly keeps its given value"""
+    entropy target to −6, share_entropy_target both that and the share; share_no_backup is the
+    share with −α log π dropped from the critic's target (backup_entropy False); share_layer_norm
+    the share with layer-normalised critics (critic_layer_norm); share_d_regularised the share
+    with D's label smoothing 0.1 and gradient penalty 10; share_mean_action the share with the GAIL
+    term on the mean action (gail_action "mean"). A field the form sets but that is given
+    explicitly keeps its given value"""
     seed: int = 0
     """seeds network init, replay sampling and policy noise"""
     torch_threads: int | None = 1

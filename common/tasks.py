@@ -30,8 +30,8 @@ GAIL_FORMS: dict[str, dict] = {
     "human_share": {"human_share": 0.5},  # half of each SAC batch from R_E (RLPD's symmetric sampling)
     "entropy_target": {"target_entropy": -6.0},  # an entropy target of −6 (twice −act_dim): α's run-away slowed
     "share_entropy_target": {"human_share": 0.5, "target_entropy": -6.0},  # both
-    "no_entropy_backup": {"backup_entropy": False},  # the critic's target without −α log π (Q of the reward)
-    "share_no_backup": {"human_share": 0.5, "backup_entropy": False},  # the default with that
+    # the default with the critic's target without −α log π (a Q of the reward alone)
+    "share_no_backup": {"human_share": 0.5, "backup_entropy": False},
     "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
     # the default with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
     # the default with the GAIL term on the mean action tanh(μ(s)), as IA-SAC's BC term: σ left to α

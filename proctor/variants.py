@@ -88,15 +88,10 @@ VARIANTS: dict[str, Variant] = {
                                     "critic on the operator's actions, the target keeps α and so the soft Q bounded "
                                     "(human_share's α is 3.0 and mean Q −150 at 10,000 steps, still climbing).",
                                     dict(GAIL_FORMS["share_entropy_target"])),
-    "no_entropy_backup": Variant("The soft Q drifts negative as α climbs (human_share, up seed 0: mean Q +1.4 -> -86.5 "
-                                 "over 3,000-10,000 steps with α 0.61 -> 0.97 and the entropy at -6.5): the target's "
-                                 "-α log π term, not the reward, comes to set Q, and it is largest where the imitation "
-                                 "term holds π narrowest, on the operator's states; a critic of the reward alone "
-                                 "(RLPD's backup_entropy=False) leaves α in the actor's objective only.",
-                                 dict(GAIL_FORMS["no_entropy_backup"])),
-    "share_no_backup": Variant("The default (human_share) with the critic's target of the reward alone "
-                               "(no_entropy_backup): does dropping the entropy backup stop the late collapse of "
-                               "some seeds (2 of 5 `up` seeds of the default)?",
+    "share_no_backup": Variant("The soft Q drifts negative as α climbs (human_share, up seed 0: mean Q +1.4 -> -86.5 "
+                               "over 3,000-10,000 steps with α 0.61 -> 0.97 and the entropy at -6.5): the target's "
+                               "-α log π term, not the reward, comes to set Q; the default with a critic of the "
+                               "reward alone (RLPD's backup_entropy=False), α then in the actor's objective only.",
                                dict(GAIL_FORMS["share_no_backup"])),
     "share_layer_norm": Variant("The share is RLPD's symmetric sampling without RLPD's layer-normalised critics, "
                                 "which RLPD needs to keep Q from diverging on the few, repeated offline samples: "
