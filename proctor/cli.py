@@ -161,6 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--batch-size", type=int, help="the learner's batch size (default: LearnerConfig's)")
     train.set_defaults(func=cmd_train)
 
+    ev = sub.add_parser("eval", help="score a checkpoint's policy (train's or up's) as the mean action and "
+                                     "sampled, on the evaluator's seeds (JSON)")
+    from proctor.evaluate import add_arguments as eval_arguments, main as eval_main
+
+    eval_arguments(ev)
+    ev.set_defaults(func=eval_main)
+
     chaos = sub.add_parser("chaos", help="fault injection against a live proctor up: kills, freezes, router "
                                          "restarts; reports lost and duplicated transitions (JSON with --json)")
     from proctor.chaos import add_arguments as chaos_arguments, run as chaos_run

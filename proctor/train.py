@@ -3,7 +3,8 @@
 The run directory holds the resolved config (`config.json`), the evaluator's `metrics.jsonl`, the
 intervention log, a checkpoint (`checkpoint.pt`), `learning_curve.png` and, at the end,
 `summary.json` (the headline numbers plus the figures that both topologies write: env_steps,
-human_steps, demo_steps, last_human_env_step, final_return, replay_sha256, weights_sha256).
+human_steps, demo_steps, last_human_env_step, final_return, replay_sha256, weights_sha256). A
+finished run's checkpoint keeps the final actor weights (`policy`), which `proctor eval` scores.
 Rerunning the same command resumes from the checkpoint and continues exactly as an uninterrupted
 run would: checkpoints are taken at episode starts while no lease is held, with every core's state
 and every random stream.
@@ -121,6 +122,13 @@ def _comparable(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in ("run_dir", "device")}
 
 
+def final_policy(run) -> dict:
+    """The finished run's actor, for `proctor eval` (proctor/evaluate.py): weights as numpy arrays."""
+    learner = run.learner.learner
+    return {"task": run.learner.config.task, "weights": learner.weights(), "policy_version": learner.policy_version,
+            "env_steps": learner.ingested}
+
+
 def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadline: float | None = None,
                  progress: bool = False) -> dict:
     """Run (or resume) one training run; returns the summary with the metrics rows.
@@ -204,7 +212,7 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         tmp = ckpt.with_suffix(".tmp")
         torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "complete": True,
-                    "summary": summary, "rows": run.rows}, tmp)
+                    "summary": summary, "rows": run.rows, "policy": final_policy(run)}, tmp)
         os.replace(tmp, ckpt)
         from common.plots import plot_learning_curve
 
