@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from proctor.cells import adopt_cells, git_commit, write_record
+from proctor.evaluate import final_policy_figure
 from proctor.experiments import steps_to_threshold
 from proctor.variants import PROTOCOLS, SEEDS, TASKS, VARIANTS, Protocol, Variant, cell_key, cells, train_config  # noqa: F401
 
@@ -46,16 +47,20 @@ def adopt_into_ablations(source: str, variants=None, tasks=("active_track",), se
 
 def run_cell(cell: dict, runs: str, result_path: str, deadline: float | None, cfg=None) -> dict:
     """Train one cell (resuming its checkpoint); on completion write its result JSON atomically."""
+    from proctor.evaluate import final_policy_scores
     from proctor.train import run_training
 
     cfg = cfg or train_config(cell, runs)
     key = cell_key(**cell)
     commit = git_commit()
-    out = run_training(cfg, log=lambda msg: print(f"[{key}]", msg, flush=True), deadline=deadline)
+    log = lambda msg: print(f"[{key}]", msg, flush=True)  # noqa: E731
+    out = run_training(cfg, log=log, deadline=deadline)
     if out.get("complete"):
         rows = out.pop("rows")
         record = {"cell": cell, "variant": VARIANTS[cell["variant"]].__dict__ | {"learner": dict(cfg.learner)},
-                  "commit": commit, "summary": out, "rows": rows, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                  "commit": commit, "summary": out, "rows": rows,
+                  "final_policy": final_policy_scores(cfg.run_dir, log=log),
+                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         write_record(result_path, record, cfg)
     return {"cell": key, "complete": bool(out.get("complete"))}
 
@@ -198,16 +203,21 @@ def _speed(g: dict) -> float:
 def table(records: list[dict], task: str) -> list[str]:
     groups = group_figures(records)
     head = ("| variant | seeds | final return | steps to return ≥ 160 | camera losses after half | final α | "
-            "final entropy | final mean Q | final D accuracy | final share of ã at ±1 |" if task == "active_track" else
+            "final entropy | final mean Q | final D accuracy | final share of ã at ±1 | final policy return: mean "
+            "action / sampled (n) |" if task == "active_track" else
             "| variant | seeds | best success rate | steps to success ≥ 0.9 | final success rate | mean success "
-            "rate after half | final α | final entropy | final mean Q | final D accuracy | final share of ã at ±1 |")
+            "rate after half | final α | final entropy | final mean Q | final D accuracy | final share of ã at ±1 | "
+            "final policy success: mean action / sampled (n) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for v in VARIANTS:
         g = groups.get((v, task))
         if not g:
             continue
         seeds = ",".join(str(s) for s in sorted(g["seeds"]))
-        common = f"{fmt(g['alpha'], 2)} | {fmt(g['entropy'], 2)} | {fmt(g['q_mean'], 1)} | {fmt(g['disc_accuracy'], 2)} | {fmt(g['saturation'], 2)} |"
+        recs = [r for r in records if r["cell"]["variant"] == v and r["cell"]["task"] == task]
+        final = final_policy_figure(recs, "return_mean" if task == "active_track" else "success_rate")
+        common = (f"{fmt(g['alpha'], 2)} | {fmt(g['entropy'], 2)} | {fmt(g['q_mean'], 1)} | "
+                  f"{fmt(g['disc_accuracy'], 2)} | {fmt(g['saturation'], 2)} | {final} |")
         if task == "active_track":
             lines.append(f"| {v} | {seeds} | {fmt(g['final_return'])} | {fmt(g['steps_to_160'], 0)} | "
                          f"{fmt(g['camera_losses_after_half'])} | {common}")

@@ -57,10 +57,11 @@ def load_policy(path: str | Path) -> dict:
         raise CheckpointError(f"{ckpt} is not a readable checkpoint: {exc}") from exc
     if not isinstance(state, dict):
         raise CheckpointError(f"{ckpt} is not a Proctor checkpoint")
+    protocol = run_protocol(state)
     if "policy" in state:  # a finished `proctor train` run
         p = state["policy"]
         return {"source": str(ckpt), "task": p["task"], "weights": p["weights"],
-                "policy_version": p["policy_version"], "env_steps": p["env_steps"]}
+                "policy_version": p["policy_version"], "env_steps": p["env_steps"], **protocol}
     if state.get("complete"):
         raise CheckpointError(f"{ckpt} is a finished run from before its final policy was kept; "
                               "run it again to have it")
@@ -71,14 +72,24 @@ def load_policy(path: str | Path) -> dict:
     weights = {k: v.detach().cpu().numpy() for k, v in learner_state["actor"].items()}
     counters = learner_state["counters"]  # policy version = updates; env steps = transitions ingested
     return {"source": str(ckpt), "task": service["task"], "weights": weights,
-            "policy_version": int(counters["updates"]), "env_steps": int(counters["ingested"])}
+            "policy_version": int(counters["updates"]), "env_steps": int(counters["ingested"]), **protocol}
+
+
+def run_protocol(state: dict) -> dict:
+    """The evaluation protocol a `proctor train` checkpoint's run used (episodes, episode length); empty
+    for `proctor up`'s learner checkpoint, whose evaluator is another service (the task's protocol then)."""
+    cfg = state.get("config")  # a train checkpoint's TrainConfig (resolved); up's learner.pt has the learner's
+    if not isinstance(cfg, dict) or "eval_episodes" not in cfg:
+        return {}
+    return {"eval_episodes": cfg["eval_episodes"], "eval_episode_steps": cfg.get("eval_episode_steps")}
 
 
 def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int = 0,
              episode_steps: int | None = None) -> dict:
     """Score the loaded policy per mode on the evaluator's seeds (`common.evaluation.eval_seeds`).
 
-    episodes / episode_steps: none takes the task's evaluation protocol (`common.tasks.task_spec`).
+    episodes / episode_steps: none takes the run's own evaluation protocol when the checkpoint says it
+    (`proctor train`'s), else the task's (`common.tasks.task_spec`).
     seed: the sampled mode's noise stream.
     """
     from common.envs import make
@@ -90,8 +101,11 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
     if unknown or not modes:
         raise ValueError(f"modes must be among {MODES}, got {list(modes)}")
     spec = task_spec(loaded["task"])
-    episodes = spec.eval_episodes if episodes is None else episodes
-    steps = spec.eval_episode_steps if episode_steps is None else episode_steps
+    if episodes is None:
+        episodes = loaded.get("eval_episodes") or spec.eval_episodes
+    if episode_steps is None:
+        episode_steps = loaded["eval_episode_steps"] if "eval_episodes" in loaded else spec.eval_episode_steps
+    steps = episode_steps
     seeds = eval_seeds(episodes)
     env = make(spec.name).unwrapped
     try:
@@ -106,6 +120,29 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
         return out
     finally:
         env.close()
+
+
+def final_policy_scores(run_dir: str | Path, episodes: int | None = None, log=print) -> dict | None:
+    """A finished run's final policy scored both ways (`evaluate` on the task's protocol), for its cell
+    record; None, logged, when the run directory holds no policy."""
+    try:
+        out = evaluate(load_policy(run_dir), episodes)
+    except CheckpointError as exc:
+        log(f"[eval] no final policy scores: {exc}")
+        return None
+    out.pop("source")
+    return out
+
+
+def final_policy_figure(records: list[dict], key: str = "return_mean") -> str:
+    """'mean action / sampled (n)' over the records whose `final_policy` was scored; '—' if none."""
+    scored = [r["final_policy"] for r in records if r.get("final_policy")]
+    if not scored:
+        return "—"
+    det = np.mean([f["deterministic"][key] for f in scored])
+    sam = np.mean([f["sampled"][key] for f in scored])
+    digits = 2 if key == "success_rate" else 1
+    return f"{det:.{digits}f} / {sam:.{digits}f} ({len(scored)})"
 
 
 def add_arguments(parser) -> None:

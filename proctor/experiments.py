@@ -32,6 +32,7 @@ import numpy as np
 
 from common.tasks import METHODS
 from proctor.cells import adopt_cells, git_commit, write_record
+from proctor.evaluate import final_policy_figure
 
 @dataclass(frozen=True)
 class Profile:
@@ -79,6 +80,7 @@ def cell_key(c: dict) -> str:
 def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None, echo: bool = True) -> dict:
     """Train one cell (resuming if it has a checkpoint); on completion write its result JSON. Its
     log lines go to `<run_dir>/train.log`, and to stdout with `echo`."""
+    from proctor.evaluate import final_policy_scores
     from proctor.train import TrainConfig, run_training
 
     cfg = TrainConfig(**cell, run_dir=run_dir)
@@ -100,6 +102,7 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None,
     if out.get("complete"):
         rows = out.pop("rows")
         record = {"cell": cell, "commit": commit, "summary": out, "rows": rows,
+                  "final_policy": final_policy_scores(run_dir, log=log),
                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         write_record(result_path, record, cfg)
     return {"cell": cell_key(cell), "complete": bool(out.get("complete"))}
@@ -266,9 +269,12 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
              f"evaluation with {THRESHOLDS[profile.task][0]} ≥ {THRESHOLDS[profile.task][1]} (nan: never). "
              f"Cells with `adopted_from` in their JSON are the same runs as the finished cells of another "
              f"experiment that it names (equal resolved config; `proctor experiment {name} --adopt DIR`).", "",
+             "Final policy: the finished run's policy scored again on the evaluation's seeds, as the mean "
+             "action (what every evaluation scores) / sampled (`proctor eval`), over the cells that kept it (n).", "",
              "| method | budget | seeds | final return | best return | camera losses after half | "
-             "train camera losses | best success rate | steps to threshold | code (commits) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "train camera losses | best success rate | steps to threshold | final policy return: mean action / "
+             "sampled (n) | code (commits) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for method in METHODS:
         for (m, budget), recs in sorted(groups.items()):
             if m != method:
@@ -281,7 +287,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
 
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
-                         f"{ms('steps_to_threshold')} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
+                         f"{ms('steps_to_threshold')} | {final_policy_figure(recs)} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")

@@ -112,8 +112,11 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
             raise RuntimeError(f"{key}: proctor up exited with {code} (log {log})")
         summary = json.loads((run_dir / "summary.json").read_text())
         rows = read_metrics(run_dir / "evaluator" / "metrics.jsonl")
-    record = {"cell": cell,
-              "summary": summary, "rows": rows, "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
+    from proctor.evaluate import final_policy_scores
+
+    record = {"cell": cell, "summary": summary, "rows": rows,
+              "final_policy": final_policy_scores(run_dir, log=lambda msg: print(f"[{key}] {msg}", flush=True)),
+              "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     write_record(cell_path(results, topology, method, seed, gail_form), record, cfg)
     return key

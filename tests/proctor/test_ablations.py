@@ -54,6 +54,9 @@ def test_a_real_short_cell_writes_its_result_and_is_not_run_again(tmp_path):
     assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", record["commit"]) and record["variant"]["learner"]["human_share"] == 0.5
     assert [r["env_steps"] for r in record["rows"]] == [150, 300]
     last = record["rows"][-1]
+    # the final policy, scored again on the run's protocol, repeats the last evaluation as the mean action
+    assert record["final_policy"]["deterministic"]["return_mean"] == pytest.approx(last["return_mean"])
+    assert record["final_policy"]["sampled"]["episodes"] == 1
     assert last["alpha"] <= 0.2 + 1e-6  # the variant's α cap is in effect in the real run
     assert 0 < last["disc_updates"] < last["updates"]  # D on its env-step schedule, not every update
     # finished cells are not run again; aggregation writes the README and the plots

@@ -8,7 +8,8 @@ import pytest
 from common.envs import make
 from common.learner import Policy
 from proctor.cli import main as cli_main
-from proctor.evaluate import CheckpointError, evaluate, find_checkpoint, load_policy
+from proctor.evaluate import (CheckpointError, evaluate, final_policy_figure, final_policy_scores,
+                              find_checkpoint, load_policy)
 from proctor.train import TrainConfig, run_training
 from services.learner.core import LearnerService, LearnerServiceConfig
 
@@ -39,8 +40,10 @@ def test_finished_run_keeps_its_final_policy_and_eval_reproduces_its_last_evalua
     loaded = load_policy(run_dir)
     assert loaded["task"] == "active_track" and loaded["env_steps"] == 600
     assert loaded["policy_version"] == out["rows"][-1]["policy_version"]
-    result = evaluate(loaded, episodes=2, modes=["deterministic"])
+    assert (loaded["eval_episodes"], loaded["eval_episode_steps"]) == (2, 200)  # the run's own protocol
+    result = evaluate(loaded, modes=["deterministic"])
     last = out["rows"][-1]
+    assert result["episodes"] == 2
     assert result["deterministic"]["return_mean"] == pytest.approx(last["return_mean"])
     assert result["deterministic"]["camera_losses"] == last["camera_losses"]
 
@@ -108,3 +111,19 @@ def test_unknown_mode_is_rejected(finished, capsys):
 
 def test_find_checkpoint_prefers_the_train_checkpoint(finished):
     assert find_checkpoint(finished[0]).name == "checkpoint.pt"
+
+
+def test_final_policy_scores_for_a_cell_record(finished, tmp_path):
+    run_dir, out = finished
+    scores = final_policy_scores(run_dir)
+    assert "source" not in scores and scores["episodes"] == 2
+    assert scores["deterministic"]["return_mean"] == pytest.approx(out["rows"][-1]["return_mean"])
+    said = []
+    assert final_policy_scores(tmp_path, log=said.append) is None and "no final policy" in said[0]
+
+
+def test_final_policy_figure_over_the_cells_that_kept_a_policy():
+    def rec(det, sam):
+        return {"final_policy": {"deterministic": {"success_rate": det}, "sampled": {"success_rate": sam}}}
+    assert final_policy_figure([{"final_policy": None}, {}]) == "—"
+    assert final_policy_figure([rec(0.0, 0.8), rec(1.0, 1.0), {}], "success_rate") == "0.50 / 0.90 (2)"
