@@ -10,28 +10,18 @@ from common.learner import Policy
 from proctor.cli import main as cli_main
 from proctor.evaluate import (CheckpointError, evaluate, final_policy_figure, final_policy_scores,
                               find_checkpoint, load_policy)
-from proctor.train import TrainConfig, run_training
+from proctor.train import run_training
 from services.learner.core import LearnerService, LearnerServiceConfig
 
+from train_test_helpers import quiet, small
+
 pytestmark = pytest.mark.timeout(300)
-
-
-def small(tmp_path, name, **kw):
-    base = dict(task="active_track", method="gail_sac", steps=600, seed=3, budget=120, eval_every=150,
-                eval_episodes=2, learning_starts=100, checkpoint_every=200, run_dir=str(tmp_path / name),
-                learner={"batch_size": 32, "hidden": (32, 32)})
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-def quiet(*_):
-    pass
 
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("eval")
-    out = run_training(small(tmp, "done"), log=quiet)
+    out = run_training(small(tmp, "done", eval_episodes=2), log=quiet)
     return tmp / "done", out
 
 
@@ -57,7 +47,7 @@ def test_sampled_mode_differs_from_the_mean_action_and_repeats_with_its_seed(fin
 
 
 def test_run_in_progress_is_read_from_its_learner_state(tmp_path):
-    cfg = small(tmp_path, "part")
+    cfg = small(tmp_path, "part", eval_episodes=2)
     out = run_training(cfg, log=quiet, stop_at=300)
     assert not out["complete"]
     loaded = load_policy(tmp_path / "part" / "checkpoint.pt")
