@@ -26,7 +26,7 @@ import numpy as np
 
 from proctor.cells import adopt_cells, git_commit, write_record
 from proctor.evaluate import final_policy_figure
-from proctor.experiments import steps_to_threshold
+from proctor.experiments import mean_after_half, steps_to_threshold
 from proctor.variants import PROTOCOLS, SEEDS, TASKS, VARIANTS, Protocol, Variant, cell_key, cells, train_config  # noqa: F401
 
 #: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
@@ -109,22 +109,13 @@ def cell_figures(record: dict) -> dict[str, float]:
         "best_success_rate": float(s["best_success_rate"]),
         "steps_to_success": steps_to_threshold("gauze_retrieve", rows),
         "final_success": float(last.get("success_rate", math.nan)),
-        "success_after_half": _mean_after_half(rows, "success_rate"),
+        "success_after_half": mean_after_half(rows, "success_rate"),
         "alpha": float(last.get("alpha", math.nan)),
         "entropy": float(last.get("policy/entropy", math.nan)),
         "q_mean": float(last.get("q/mean", math.nan)),
         "disc_accuracy": float(last.get("disc/accuracy", math.nan)),
         "saturation": float(last.get("policy/saturation", math.nan)),
     }
-
-
-def _mean_after_half(rows: list[dict], key: str) -> float:
-    """Mean of `key` over the evaluations in the second half of the run (after the interventions end)."""
-    if not rows:
-        return math.nan
-    half = rows[-1]["env_steps"] / 2
-    late = [r[key] for r in rows if r["env_steps"] > half]
-    return float(np.mean(late)) if late else math.nan
 
 
 def mean_std(values) -> tuple[float, float, int]:

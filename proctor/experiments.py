@@ -240,6 +240,15 @@ def load_cells(out_dir: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
 
 
+def mean_after_half(rows: list[dict], key: str) -> float:
+    """Mean of `key` over the evaluations in the second half of the run (after the interventions end)."""
+    if not rows:
+        return math.nan
+    half = rows[-1]["env_steps"] / 2
+    late = [r[key] for r in rows if r["env_steps"] > half]
+    return float(np.mean(late)) if late else math.nan
+
+
 def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     """CSV, markdown table and plots of the finished cells of an experiment."""
     from common import plots
@@ -263,6 +272,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:
         groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
+    retention = profile.task == "gauze_retrieve"  # success is 0 or 1 per episode there: is the skill kept?
     lines = [f"# {name} ({profile_name}): {len(records)} of {expected} cells finished", "",
              f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
              f"over {profile.eval_episodes} episodes. Mean ± std over seeds. Steps to threshold: first "
@@ -272,9 +282,10 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
              "Final policy: the finished run's policy scored again on the evaluation's seeds, as the mean "
              "action (what every evaluation scores) / sampled (`proctor eval`), over the cells that kept it (n).", "",
              "| method | budget | seeds | final return | best return | camera losses after half | "
-             "train camera losses | best success rate | steps to threshold | final policy return: mean action / "
-             "sampled (n) | code (commits) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "train camera losses | best success rate | steps to threshold | "
+             + ("mean success rate after half | " if retention else "") +
+             "final policy return: mean action / sampled (n) | code (commits) |",
+             "|---" * (12 if retention else 11) + "|"]
     for method in METHODS:
         for (m, budget), recs in sorted(groups.items()):
             if m != method:
@@ -285,9 +296,14 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                 v = np.array([x[key] for x in s], dtype=float)
                 return f"{v.mean():.2f} ± {v.std():.2f}"
 
+            def after_half(recs):
+                v = np.array([mean_after_half(r["rows"], "success_rate") for r in recs])
+                return f"{v.mean():.2f} ± {v.std():.2f} | "
+
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
-                         f"{ms('steps_to_threshold')} | {final_policy_figure(recs)} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
+                         f"{ms('steps_to_threshold')} | {after_half(recs) if retention else ''}"
+                         f"{final_policy_figure(recs)} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")

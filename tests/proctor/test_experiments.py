@@ -106,3 +106,28 @@ def test_the_effort_sweep_shares_one_budget_with_the_full_grid():
         effort, full = PROFILES[(task, "effort")], PROFILES[(task, "full")]
         shared = [c for c in cells(effort) if c in cells(full)]
         assert {c["budget"] for c in shared} == {budget} and len(shared) == 2 * len(effort.seeds)
+
+
+def test_the_gauze_retrieve_table_says_whether_the_skill_is_kept(tmp_path):
+    """Best success saturates on GauzeRetrieve; the table adds the mean success after half and the final
+    policy scored both ways (where the cell record has it)."""
+    out_dir = tmp_path / "results/gauze-retrieve/full/cells"
+    out_dir.mkdir(parents=True)
+    grid = cells(PROFILES[("gauze-retrieve", "full")])
+    for seed, late, final in ((0, 1.0, {"deterministic": {"return_mean": 0.0}, "sampled": {"return_mean": 80.0}}),
+                              (1, 0.5, None)):
+        cell = next(c for c in grid if c["method"] == "ia_sac" and c["budget"] == 1000 and c["seed"] == seed)
+        rows = [{"env_steps": s, "return_mean": 100.0 * x, "success_rate": x, "camera_losses": 0}
+                for s, x in ((10_000, 1.0), (20_000, 1.0), (30_000, late), (40_000, late))]
+        summary = {"final_return": 100.0 * late, "best_return": 100.0, "best_success_rate": 1.0,
+                   "camera_losses_after_half": 0, "train_camera_losses": 0}
+        (out_dir / f"ia_sac-b1000-s{seed}.json").write_text(json.dumps(
+            {"cell": cell, "summary": summary, "rows": rows, "commit": "abc1234", "final_policy": final}))
+    aggregate("gauze-retrieve", "full", str(tmp_path / "results"))
+    table = (tmp_path / "results/gauze-retrieve/full/table.md").read_text().splitlines()
+    header = next(line for line in table if line.startswith("| method"))
+    row = next(line for line in table if line.startswith("| ia_sac | 1000 |"))
+    assert "mean success rate after half" in header and header.count("|") == row.count("|")
+    cols = dict(zip([h.strip() for h in header.split("|")], [c.strip() for c in row.split("|")]))
+    assert cols["mean success rate after half"] == "0.75 ± 0.25"
+    assert cols["final policy return: mean action / sampled (n)"] == "0.0 / 80.0 (1)"
