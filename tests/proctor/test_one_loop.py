@@ -6,8 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from proctor.evaluate import load_policy
 from proctor.train import TrainConfig, run_training
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -49,3 +51,8 @@ def test_train_and_up_sync_agree_transition_for_transition(tmp_path, task, metho
     if task == "gauze_retrieve" and method != "sac":
         assert serial["demo_steps"] >= 200
     assert train["final_return"] == serial["final_return"]
+    # `proctor eval` reads the same final policy from either run directory
+    policies = [load_policy(tmp_path / name) for name in ("train", "up")]
+    assert policies[0]["policy_version"] == policies[1]["policy_version"] == serial["policy_version"]
+    for k, v in policies[0]["weights"].items():
+        np.testing.assert_array_equal(policies[1]["weights"][k], v)
