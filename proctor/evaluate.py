@@ -105,7 +105,6 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
         episodes = loaded.get("eval_episodes") or spec.eval_episodes
     if episode_steps is None:
         episode_steps = loaded["eval_episode_steps"] if "eval_episodes" in loaded else spec.eval_episode_steps
-    steps = episode_steps
     seeds = eval_seeds(episodes)
     env = make(spec.name).unwrapped
     try:
@@ -116,7 +115,7 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
                                          seed=seed)
             deterministic = mode == "deterministic"
             out[mode] = evaluate_policy(env, lambda obs: policy.act(obs, deterministic=deterministic), seeds,
-                                        steps or None)
+                                        episode_steps or None)
         return out
     finally:
         env.close()
