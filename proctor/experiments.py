@@ -316,11 +316,15 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                        f"Camera losses in evaluation after {profile.steps // 2} steps", "episodes that lost the cube")
     if records and profile.task == "gauze_retrieve":
         bars: dict[str, dict[int, list[float]]] = {m: {} for m in METHODS}
+        kept: dict[str, dict[int, list[float]]] = {m: {} for m in METHODS}
         for (m, budget), recs in groups.items():
             for b in (profile.budgets if m == "sac" else (budget,)):
                 bars[m].setdefault(b, []).extend(r["summary"]["best_success_rate"] for r in recs)
+                kept[m].setdefault(b, []).extend(mean_after_half(r["rows"], "success_rate") for r in recs)
         plots.plot_bars(bars, out_dir / "success_rate.png", f"GauzeRetrieve best-policy success ({profile_name})",
                         "success rate")
+        plots.plot_bars(kept, out_dir / "success_after_half.png",
+                        f"GauzeRetrieve mean success after half: the skill kept ({profile_name})", "success rate")
         curves = {f"{m} b{b}": [r["rows"] for r in recs] for (m, b), recs in sorted(groups.items())}
         plots.plot_curves_by_method(curves, out_dir / "learning_curves.png", f"GauzeRetrieve ({profile_name})")
     return {"cells_finished": len(records), "cells_expected": expected, "table": str(out_dir / "table.md")}

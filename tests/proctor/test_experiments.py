@@ -131,3 +131,5 @@ def test_the_gauze_retrieve_table_says_whether_the_skill_is_kept(tmp_path):
     cols = dict(zip([h.strip() for h in header.split("|")], [c.strip() for c in row.split("|")]))
     assert cols["mean success rate after half"] == "0.75 ± 0.25"
     assert cols["final policy return: mean action / sampled (n)"] == "0.0 / 80.0 (1)"
+    for plot in ("success_rate.png", "success_after_half.png"):
+        assert (tmp_path / "results/gauze-retrieve/full" / plot).stat().st_size > 1000
