@@ -122,7 +122,7 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
 
 
 def final_policy_scores(run_dir: str | Path, episodes: int | None = None, log=print) -> dict | None:
-    """A finished run's final policy scored both ways (`evaluate` on the task's protocol), for its cell
+    """A finished run's final policy scored both ways (`evaluate` on the run's own evaluation protocol), for its cell
     record; None, logged, when the run directory holds no policy."""
     try:
         out = evaluate(load_policy(run_dir), episodes)

@@ -260,6 +260,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     expected = len(cells(profile))
     for r in records:
         r["summary"]["steps_to_threshold"] = steps_to_threshold(profile.task, r["rows"])
+        r["summary"]["success_after_half"] = mean_after_half(r["rows"], "success_rate")
     rows = [r["summary"] for r in records]
     if rows:
         with (out_dir / "cells.csv").open("w", newline="") as f:
@@ -285,7 +286,8 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
              "train camera losses | best success rate | steps to threshold | "
              + ("mean success rate after half | " if retention else "") +
              "final policy return: mean action / sampled (n) | code (commits) |",
-             "|---" * (12 if retention else 11) + "|"]
+             ]
+    lines.append("|" + "---|" * (lines[-1].count("|") - 1))
     for method in METHODS:
         for (m, budget), recs in sorted(groups.items()):
             if m != method:
@@ -296,13 +298,9 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                 v = np.array([x[key] for x in s], dtype=float)
                 return f"{v.mean():.2f} ± {v.std():.2f}"
 
-            def after_half(recs):
-                v = np.array([mean_after_half(r["rows"], "success_rate") for r in recs])
-                return f"{v.mean():.2f} ± {v.std():.2f} | "
-
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
-                         f"{ms('steps_to_threshold')} | {after_half(recs) if retention else ''}"
+                         f"{ms('steps_to_threshold')} | {ms('success_after_half') + ' | ' if retention else ''}"
                          f"{final_policy_figure(recs)} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
@@ -320,7 +318,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
         for (m, budget), recs in groups.items():
             for b in (profile.budgets if m == "sac" else (budget,)):
                 bars[m].setdefault(b, []).extend(r["summary"]["best_success_rate"] for r in recs)
-                kept[m].setdefault(b, []).extend(mean_after_half(r["rows"], "success_rate") for r in recs)
+                kept[m].setdefault(b, []).extend(r["summary"]["success_after_half"] for r in recs)
         plots.plot_bars(bars, out_dir / "success_rate.png", f"GauzeRetrieve best-policy success ({profile_name})",
                         "success rate")
         plots.plot_bars(kept, out_dir / "success_after_half.png",
