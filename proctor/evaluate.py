@@ -110,9 +110,10 @@ def evaluate(loaded: dict, episodes: int | None = None, modes=MODES, seed: int =
     try:
         out = {k: loaded[k] for k in ("source", "task", "policy_version", "env_steps")}
         out["episodes"] = episodes
+        weights = {k: np.asarray(v, dtype=np.float32) for k, v in loaded["weights"].items()}
         for mode in modes:
-            policy = Policy.from_weights({k: np.asarray(v, dtype=np.float32) for k, v in loaded["weights"].items()},
-                                         seed=seed)
+            # one Policy per mode: each mode's noise stream starts at `seed`, whatever modes ran before it
+            policy = Policy.from_weights(weights, seed=seed)
             deterministic = mode == "deterministic"
             out[mode] = evaluate_policy(env, lambda obs: policy.act(obs, deterministic=deterministic), seeds,
                                         episode_steps or None)

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import multiprocessing
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
@@ -204,15 +206,27 @@ def effort_met(task: str, rows: list[dict]) -> bool:
     return all(r["camera_losses"] == 0 for r in rows if r["env_steps"] > EFFORT_AFTER)
 
 
+def _effort_columns(task: str) -> list[tuple[str, Callable[[dict], str]]]:
+    """The per-seed columns of a task's effort table: (name, cell record -> text)."""
+    if task == "gauze_retrieve":
+        return [("best success rate", lambda r: f"{r['summary']['best_success_rate']:.2f}"),
+                ("mean success rate after half", lambda r: f"{mean_after_half(r['rows'], 'success_rate'):.2f}")]
+    return [(f"camera losses after {EFFORT_AFTER}",
+             lambda r: str(sum(x["camera_losses"] for x in r["rows"] if x["env_steps"] > EFFORT_AFTER))),
+            ("final return", lambda r: f"{r['summary']['final_return']:.1f}")]
+
+
 def effort_table(profile: Profile, groups: dict[tuple[str, int], list[dict]]) -> list[str]:
     """Markdown from the finished cells grouped by (method, budget): per group, how many seeds did the
     job and the human steps they took; then each method's smallest budget at which every seed did."""
     job = ("best-policy success rate ≥ 0.9" if profile.task == "gauze_retrieve"
            else f"no camera loss in any evaluation after {EFFORT_AFTER} env steps")
+    header = ["method", "budget", "seeds", "seeds that did the job", "human steps (mean)"] + [
+        f"{name} (per seed)" for name, _ in _effort_columns(profile.task)]
     lines = [f"## Human effort: the smallest budget that does the job ({job})", "",
-             "Human steps = interventions + demonstration steps, as the run used them.", "",
-             "| method | budget | seeds | seeds that did the job | human steps (mean) | camera losses after "
-             f"{EFFORT_AFTER} (per seed) | best success rate (per seed) |", "|---|---|---|---|---|---|---|"]
+             "Human steps = interventions + demonstration steps, as the run used them. The mean success rate "
+             "after half says whether the skill is kept once the interventions end.", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     smallest = {}
     for method in profile.methods:
         for budget in profile.budgets:
@@ -221,10 +235,9 @@ def effort_table(profile: Profile, groups: dict[tuple[str, int], list[dict]]) ->
                 continue
             met = [effort_met(profile.task, r["rows"]) for r in recs]
             human = np.mean([r["summary"]["interventions"] + r["summary"]["demo_steps"] for r in recs])
-            losses = [sum(x["camera_losses"] for x in r["rows"] if x["env_steps"] > EFFORT_AFTER) for r in recs]
-            best = [f"{r['summary']['best_success_rate']:.2f}" for r in recs]
+            per_seed = [", ".join(column(r) for r in recs) for _, column in _effort_columns(profile.task)]
             lines.append(f"| {method} | {budget} | {len(recs)} | {sum(met)} | {human:.0f} | "
-                         f"{', '.join(map(str, losses))} | {', '.join(best)} |")
+                         + " | ".join(per_seed) + " |")
             if len(recs) == len(profile.seeds) and all(met) and method not in smallest:
                 smallest[method] = (budget, human)
     lines.append("")

@@ -96,8 +96,29 @@ def test_the_effort_sweep_names_the_smallest_budget_every_seed_meets(tmp_path):
     aggregate("active-track", "effort", str(tmp_path / "results"))
     table = (tmp_path / "results/active-track/effort/table.md").read_text()
     assert "| ia_sac | 500 | 3 | 2 | 500 | 0, 1, 0 |" in table
-    assert "| ia_sac | 750 | 3 | 3 | 750 | 0, 0, 0 |" in table
+    assert "| ia_sac | 750 | 3 | 3 | 750 | 0, 0, 0 | 180.0, 180.0, 180.0 |" in table
     assert "- ia_sac: budget 750 (750 human steps on average)" in table
+    assert "- gail_sac: no budget yet" in table
+
+
+def test_the_gauze_retrieve_effort_table_counts_the_demonstration_and_says_whether_the_skill_is_kept(tmp_path):
+    """GauzeRetrieve's criterion is one evaluation at success ≥ 0.9; the after-half mean shows a lost skill."""
+    profile = PROFILES[("gauze-retrieve", "effort")]
+    out = tmp_path / "results" / "gauze-retrieve" / "effort" / "cells"
+    out.mkdir(parents=True)
+    for c in cells(profile):
+        if c["method"] != "gail_sac" or c["budget"] != 100:
+            continue
+        # seed 2 reaches 0.9 once, then loses the skill; seed 1 never reaches 0.9
+        late = {0: 1.0, 1: 0.5, 2: 0.0}[c["seed"]]
+        peak = {0: 1.0, 1: 0.8, 2: 0.9}[c["seed"]]
+        rows = [{"env_steps": s, "return_mean": 0.0, "camera_losses": 0,
+                 "success_rate": peak if s == 10_000 else (late if s > 20_000 else 0.0)}
+                for s in range(10_000, 40_001, 10_000)]
+        _write_grid_cell(out, c, rows, interventions=100, demo_steps=206)
+    aggregate("gauze-retrieve", "effort", str(tmp_path / "results"))
+    table = (tmp_path / "results/gauze-retrieve/effort/table.md").read_text()
+    assert "| gail_sac | 100 | 3 | 2 | 306 | 1.00, 0.80, 0.90 | 1.00, 0.50, 0.00 |" in table
     assert "- gail_sac: no budget yet" in table
 
 
