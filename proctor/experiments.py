@@ -11,7 +11,8 @@ invocation the finished cells are aggregated into a CSV, a markdown table and th
 
 The `effort` profile of each task goes beyond the paper: a budget sweep of IA-SAC and GAIL-SAC for
 the least human effort that does the job (a section of its `table.md`): on GauzeRetrieve a
-best-policy success rate ≥ 0.9 (the sweep goes down from the full grid's 1,000), on ActiveTrack no
+best-policy success rate ≥ 0.9 (the sweep goes down from the full grid's 1,000 to budget 0, the
+200-step demonstration alone, which brackets the smallest budget from below), on ActiveTrack no
 camera loss in any evaluation after 2,000 env steps (up from the full grid's 500, where every
 method still loses the camera after 2,000 steps). It shares one budget with the full grid, so
 `--adopt DIR` fills those cells from the runs that made the full grid's (an adopted copy is never
@@ -56,7 +57,7 @@ PROFILES = {
     ("gauze-retrieve", "quick"): Profile("gauze_retrieve", (1_000, 2_000), (0,), 12_000, 2_000, 20),
     ("active-track", "effort"): Profile("active_track", (500, 750, 1_000, 1_500), (0, 1, 2), 10_000, 100, 5,
                                         methods=("ia_sac", "gail_sac")),
-    ("gauze-retrieve", "effort"): Profile("gauze_retrieve", (100, 200, 300, 500, 1_000), (0, 1, 2), 40_000, 1_000,
+    ("gauze-retrieve", "effort"): Profile("gauze_retrieve", (0, 100, 200, 300, 500, 1_000), (0, 1, 2), 40_000, 1_000,
                                           100, methods=("ia_sac", "gail_sac")),
 }
 #: the env step after which an ActiveTrack run must never lose the camera (the `effort` criterion)
@@ -206,6 +207,28 @@ def effort_met(task: str, rows: list[dict]) -> bool:
     return all(r["camera_losses"] == 0 for r in rows if r["env_steps"] > EFFORT_AFTER)
 
 
+def _budget_zero_note(profile: Profile, groups: dict[tuple[str, int], list[dict]]) -> list[str]:
+    """What budget 0 means (no intervention: the demonstration alone), when the sweep has it, and whether
+    GAIL-SAC's discriminator trained at all in its finished budget-0 cells."""
+    if 0 not in profile.budgets:
+        return []
+    from common.learner import LearnerConfig
+
+    line = "Budget 0 is the demonstration alone (whole episodes), with no intervention."
+    recs = groups.get(("gail_sac", 0), [])
+    if recs:
+        cfg = LearnerConfig()
+        min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
+        demo = sorted({r["summary"]["demo_steps"] for r in recs})
+        disc = [int(r["rows"][-1].get("disc_updates", 0)) for r in recs]
+        line += (f" GAIL-SAC's discriminator starts once R_E holds {min_human} transitions; its budget-0 cells have "
+                 f"{', '.join(map(str, demo))} demonstration steps and took {', '.join(map(str, disc))} "
+                 "discriminator steps")
+        line += (": D never trained, so the imitation term stayed off and that row is SAC with half of each "
+                 "batch from the demonstration." if not any(disc) else ".")
+    return [line, ""]
+
+
 def _effort_columns(task: str) -> list[tuple[str, Callable[[dict], str]]]:
     """The per-seed columns of a task's effort table: (name, cell record -> text)."""
     if task == "gauze_retrieve":
@@ -223,10 +246,12 @@ def effort_table(profile: Profile, groups: dict[tuple[str, int], list[dict]]) ->
            else f"no camera loss in any evaluation after {EFFORT_AFTER} env steps")
     header = ["method", "budget", "seeds", "seeds that did the job", "human steps (mean)"] + [
         f"{name} (per seed)" for name, _ in _effort_columns(profile.task)]
-    lines = [f"## Human effort: the smallest budget that does the job ({job})", "",
-             "Human steps = interventions + demonstration steps, as the run used them. The mean success rate "
-             "after half says whether the skill is kept once the interventions end.", "",
-             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    about = "Human steps = interventions + demonstration steps, as the run used them."
+    if profile.task == "gauze_retrieve":
+        about += " The mean success rate after half says whether the skill is kept once the interventions end."
+    lines = [f"## Human effort: the smallest budget that does the job ({job})", "", about, ""]
+    lines += _budget_zero_note(profile, groups)
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     smallest = {}
     for method in profile.methods:
         for budget in profile.budgets:

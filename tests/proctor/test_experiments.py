@@ -107,6 +107,9 @@ def test_the_gauze_retrieve_effort_table_counts_the_demonstration_and_says_wheth
     out = tmp_path / "results" / "gauze-retrieve" / "effort" / "cells"
     out.mkdir(parents=True)
     for c in cells(profile):
+        if c["method"] == "gail_sac" and c["budget"] == 0:  # the demonstration alone: D never starts
+            _write_grid_cell(out, c, [{"env_steps": 40_000, "return_mean": 0.0, "camera_losses": 0,
+                                       "success_rate": 0.1, "disc_updates": 0}], interventions=0, demo_steps=206)
         if c["method"] != "gail_sac" or c["budget"] != 100:
             continue
         # seed 2 reaches 0.9 once, then loses the skill; seed 1 never reaches 0.9
@@ -120,6 +123,8 @@ def test_the_gauze_retrieve_effort_table_counts_the_demonstration_and_says_wheth
     table = (tmp_path / "results/gauze-retrieve/effort/table.md").read_text()
     assert "| gail_sac | 100 | 3 | 2 | 306 | 1.00, 0.80, 0.90 | 1.00, 0.50, 0.00 |" in table
     assert "- gail_sac: no budget yet" in table
+    assert "| gail_sac | 0 | 3 | 0 | 206 | 0.10, 0.10, 0.10 |" in table
+    assert "have 206 demonstration steps and took 0, 0, 0 discriminator steps: D never trained" in table
 
 
 def test_the_effort_sweep_shares_one_budget_with_the_full_grid():
