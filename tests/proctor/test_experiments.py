@@ -77,13 +77,23 @@ def _write_grid_cell(cells_dir, cell, rows, interventions, demo_steps=0):
     path.write_text(json.dumps({"cell": cell, "summary": summary, "rows": rows, "commit": "abc1234"}))
 
 
+def _effort_sweep(tmp_path, name):
+    """The effort profile of experiment `name` and an empty cells directory for it under tmp_path."""
+    out = tmp_path / "results" / name / "effort" / "cells"
+    out.mkdir(parents=True)
+    return PROFILES[(name, "effort")], out
+
+
+def _effort_table(tmp_path, name):
+    aggregate(name, "effort", str(tmp_path / "results"))
+    return (tmp_path / "results" / name / "effort" / "table.md").read_text()
+
+
 def test_the_effort_sweep_names_the_smallest_budget_every_seed_meets(tmp_path):
     """ActiveTrack's effort criterion: no camera loss in an evaluation after 2,000 env steps, in every seed."""
     from proctor.experiments import EFFORT_AFTER
 
-    profile = PROFILES[("active-track", "effort")]
-    out = tmp_path / "results" / "active-track" / "effort" / "cells"
-    out.mkdir(parents=True)
+    profile, out = _effort_sweep(tmp_path, "active-track")
     for c in cells(profile):
         if c["method"] != "ia_sac" or c["budget"] > 750:
             continue
@@ -93,8 +103,7 @@ def test_the_effort_sweep_names_the_smallest_budget_every_seed_meets(tmp_path):
                 {"env_steps": EFFORT_AFTER, "return_mean": 150.0, "success_rate": 0.0, "camera_losses": 1},
                 {"env_steps": EFFORT_AFTER + 100, "return_mean": 180.0, "success_rate": 0.0, "camera_losses": late_loss}]
         _write_grid_cell(out, c, rows, interventions=c["budget"])
-    aggregate("active-track", "effort", str(tmp_path / "results"))
-    table = (tmp_path / "results/active-track/effort/table.md").read_text()
+    table = _effort_table(tmp_path, "active-track")
     assert "| ia_sac | 500 | 3 | 2 | 500 | 0, 1, 0 |" in table
     assert "| ia_sac | 750 | 3 | 3 | 750 | 0, 0, 0 | 180.0, 180.0, 180.0 |" in table
     assert "- ia_sac: budget 750 (750 human steps on average)" in table
@@ -103,9 +112,7 @@ def test_the_effort_sweep_names_the_smallest_budget_every_seed_meets(tmp_path):
 
 def test_the_gauze_retrieve_effort_table_counts_the_demonstration_and_says_whether_the_skill_is_kept(tmp_path):
     """GauzeRetrieve's criterion is one evaluation at success ≥ 0.9; the after-half mean shows a lost skill."""
-    profile = PROFILES[("gauze-retrieve", "effort")]
-    out = tmp_path / "results" / "gauze-retrieve" / "effort" / "cells"
-    out.mkdir(parents=True)
+    profile, out = _effort_sweep(tmp_path, "gauze-retrieve")
     for c in cells(profile):
         if c["method"] == "gail_sac" and c["budget"] == 0:  # the demonstration alone: D never starts
             _write_grid_cell(out, c, [{"env_steps": 40_000, "return_mean": 0.0, "camera_losses": 0,
@@ -119,8 +126,7 @@ def test_the_gauze_retrieve_effort_table_counts_the_demonstration_and_says_wheth
                  "success_rate": peak if s == 10_000 else (late if s > 20_000 else 0.0)}
                 for s in range(10_000, 40_001, 10_000)]
         _write_grid_cell(out, c, rows, interventions=100, demo_steps=206)
-    aggregate("gauze-retrieve", "effort", str(tmp_path / "results"))
-    table = (tmp_path / "results/gauze-retrieve/effort/table.md").read_text()
+    table = _effort_table(tmp_path, "gauze-retrieve")
     assert "| gail_sac | 100 | 3 | 2 | 306 | 1.00, 0.80, 0.90 | 1.00, 0.50, 0.00 |" in table
     assert "- gail_sac: no budget yet" in table
     assert "| gail_sac | 0 | 3 | 0 | 206 | 0.10, 0.10, 0.10 |" in table
