@@ -539,7 +539,9 @@ def test_a_message_of_another_type_is_rejected_naming_the_expected_type(router, 
             with caplog.at_level("WARNING", logger="proctor.teleop.mtm.MTMR"):
                 dvrk.put("presence", pose_cdr(1.0, (0.1, 0.2, 0.3)))
                 wait_until(lambda: device.rejects.snapshot().get("malformed_presence") == 1, "wrong type rejected")
-            assert "console/operator_present: not a sensor_msgs/msg/Joy" in caplog.text, caplog.text
+                # the count is taken before the record is logged (on the subscriber's thread): wait for both
+                wait_until(lambda: "console/operator_present: not a sensor_msgs/msg/Joy" in caplog.text,
+                           "the rejection logged, naming the expected type")
             assert not device.engaged
             put = Driver(device, dvrk)
             put("presence", 1)  # the right type still works
