@@ -77,7 +77,7 @@ def resent_batches(run_dir: Path, name: str) -> int:
     log = (run_dir / "logs" / f"{name}.log").read_text()
     summaries = [json.loads(part.splitlines()[0]) for part in log.split("[actor] done ")[1:]]
     assert summaries, f"{name} printed no summary as it ended"
-    return sum(s["stats"]["resent_batches"] for s in summaries)
+    return sum(s["stats"].get("resent_batches", 0) for s in summaries)  # a Counter: absent when none was resent
 
 
 def look_at_actor(endpoint: str, password_file: Path, actor: str, timeout: float = 60.0) -> dict:
