@@ -233,7 +233,7 @@ def _effort_columns(task: str) -> list[tuple[str, Callable[[dict], str]]]:
     """The per-seed columns of a task's effort table: (name, cell record -> text)."""
     if task == "gauze_retrieve":
         return [("best success rate", lambda r: f"{r['summary']['best_success_rate']:.2f}"),
-                ("mean success rate after half", lambda r: f"{mean_after_half(r['rows'], 'success_rate'):.2f}")]
+                ("mean success rate after half", lambda r: f"{r['summary']['success_after_half']:.2f}")]
     return [(f"camera losses after {EFFORT_AFTER}",
              lambda r: str(sum(x["camera_losses"] for x in r["rows"] if x["env_steps"] > EFFORT_AFTER))),
             ("final return", lambda r: f"{r['summary']['final_return']:.1f}")]
