@@ -303,6 +303,15 @@ def human_steps_seen(states: list[dict]) -> int:
                and b["env_steps"] == a["env_steps"] + 1)
 
 
+def camera_path(states: list[dict]) -> float:
+    """How far the camera (obs[0:3]) travelled in the steps the browser station drove: the sum of each
+    human step's displacement, within one episode (a reset moves it back to the start without a step)."""
+    return float(sum(np.linalg.norm(np.asarray(b["obs"][:3]) - np.asarray(a["obs"][:3]))
+                     for a, b in zip(states, states[1:])
+                     if a["mode"] == "human" and a["station"].startswith("web-researcher-")
+                     and b["env_steps"] == a["env_steps"] + 1 and b["episode"] == a["episode"]))
+
+
 def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(deployment, browser):
     human_before = (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0)
     assert human_before == 0  # budget 0: no oracle; only the browser station makes human transitions
@@ -317,13 +326,17 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
         WebDriverWait(driver, 30).until(lambda d: page_value(d, "window.proctor.framesReceived") >= 2)
         driver.save_screenshot(screenshot)
     wait_commands(driver, 40)
+    # then the other way: the agent may have left the camera at its joint limit on the left, where the
+    # env refuses the step and the camera stays put; it cannot be at both limits
+    ActionChains(driver).key_up(Key.ARROW_LEFT).key_down(Key.ARROW_RIGHT).perform()
+    wait_commands(driver, 80)
     # the actor moved under the browser station: its camera pose (obs[0:3]) changed while in human mode
     ours = [s for s in deployment.states if s["mode"] == "human" and s["station"].startswith("web-researcher-")]
     assert len(ours) >= 20
-    moved = np.linalg.norm(np.asarray(ours[-1]["obs"][:3]) - np.asarray(ours[0]["obs"][:3]))
+    moved = camera_path(list(deployment.states))
     assert moved > 1e-3, moved
     # the deadman let go: the actor holds (within its deadline), and the steps are the learner's human transitions
-    ActionChains(driver).key_up(Key.ARROW_LEFT).key_up(Key.SPACE).perform()
+    ActionChains(driver).key_up(Key.ARROW_RIGHT).key_up(Key.SPACE).perform()
     wait_let_go(deployment, time.monotonic(), "the deadman released")
     cmds = int(status.get_attribute("data-cmds"))
     executed = human_steps_seen(list(deployment.states))
