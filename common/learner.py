@@ -189,6 +189,11 @@ class LearnerConfig:
         if problems:
             raise ValueError("invalid LearnerConfig: " + "; ".join(problems))
 
+    @property
+    def disc_start_human(self) -> int:
+        """R_E size from which D is trained: `disc_min_human`, or a batch when it is None."""
+        return self.batch_size if self.disc_min_human is None else self.disc_min_human
+
     def _apply_gail_form(self) -> list[str]:
         """Set the fields of the GAIL-SAC form (gail_sac only) that are still at their defaults."""
         if self.gail_form not in GAIL_FORMS:
@@ -500,7 +505,7 @@ class Learner:
             torch.set_num_threads(cfg.torch_threads)
         self.method = cfg.method
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
-        self.disc_min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
+        self.disc_min_human = cfg.disc_start_human
         self.replay = DualReplay(cfg.buffer_capacity, obs_dim, act_dim, cfg.human_capacity)
 
         with torch.random.fork_rng(devices=[]):

@@ -217,8 +217,7 @@ def _budget_zero_note(profile: Profile, groups: dict[tuple[str, int], list[dict]
     line = "Budget 0 is the demonstration alone (whole episodes), with no intervention."
     recs = groups.get(("gail_sac", 0), [])
     if recs:
-        cfg = LearnerConfig()
-        min_human = cfg.batch_size if cfg.disc_min_human is None else cfg.disc_min_human
+        min_human = LearnerConfig().disc_start_human
         demo = sorted({r["summary"]["demo_steps"] for r in recs})
         disc = [int(r["rows"][-1].get("disc_updates", 0)) for r in recs]
         line += (f" GAIL-SAC's discriminator starts once R_E holds {min_human} transitions; its budget-0 cells have "
