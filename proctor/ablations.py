@@ -31,6 +31,10 @@ from proctor.variants import PROTOCOLS, SEEDS, TASKS, VARIANTS, Protocol, Varian
 
 #: ActiveTrack's "learned the task": evaluation return ≥ 160 (the scripted operator scores ~194).
 RETURN_THRESHOLD = 160.0
+#: GauzeRetrieve's "kept the skill": mean success after half (once the interventions end) at least this
+SKILL_KEPT = 0.9
+#: seeds a variant needs on each task before it can be chosen as the default
+DECISION_SEEDS = 3
 
 
 def adopt_into_ablations(source: str, variants=None, tasks=("active_track",), seeds=SEEDS,
@@ -191,6 +195,44 @@ def _speed(g: dict) -> float:
     return float(np.mean([PROTOCOLS['active_track'].steps if math.isnan(x) else x for x in g["steps_to_160"]]))
 
 
+def both_tasks(groups: dict) -> list[str]:
+    """The default's decision, on both tasks: per variant run on both, ActiveTrack's goal (`_goal`) and
+    whether GauzeRetrieve keeps the skill on every seed (mean success after half ≥ SKILL_KEPT); a
+    variant is a candidate only with DECISION_SEEDS seeds on each task and both met."""
+    from common.learner import LearnerConfig
+
+    head = ("| variant | seeds AT / GR | AT final return | AT steps to 160 | AT camera losses after half | AT goal | "
+            "GR mean success after half (per seed) | GR skill kept on every seed | candidate |")
+    lines = ["## Both tasks: which form is the default", "",
+             f"The default GAIL-SAC (`LearnerConfig.gail_form`) is **{LearnerConfig().gail_form}**. A form can "
+             f"replace it when it has {DECISION_SEEDS} seeds on both tasks, meets ActiveTrack's goal (IA-SAC's "
+             f"final return within the seeds' spread, faster to 160, no camera loss after 5,000 steps) and keeps "
+             f"GauzeRetrieve's skill on every seed (mean success after half ≥ {SKILL_KEPT}).", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    ia = groups.get(("ia_sac", "active_track"))
+    candidates = []
+    for v in VARIANTS:
+        at, gr = groups.get((v, "active_track")), groups.get((v, "gauze_retrieve"))
+        if not at or not gr:
+            continue
+        losses = mean_std(at["camera_losses_after_half"])[0]
+        goal = "—" if v == "ia_sac" or not ia else ("met" if _goal(at, ia, losses).startswith("meets") else "not met")
+        kept = all(x >= SKILL_KEPT for x in gr["success_after_half"])
+        enough = len(at["seeds"]) >= DECISION_SEEDS and len(gr["seeds"]) >= DECISION_SEEDS
+        candidate = v != "ia_sac" and enough and goal == "met" and kept
+        if candidate:
+            candidates.append(v)
+        per_seed = ", ".join(f"{x:.2f}" for x in gr["success_after_half"])
+        lines.append(f"| {v} | {len(at['seeds'])} / {len(gr['seeds'])} | {fmt(at['final_return'])} | "
+                     f"{fmt(at['steps_to_160'], 0)} | {fmt(at['camera_losses_after_half'])} | {goal} | "
+                     f"{mean_std(gr['success_after_half'])[0]:.2f} ({per_seed}) | {'yes' if kept else 'no'} | "
+                     f"{'yes' if candidate else ('no' if enough else 'too few seeds')} |")
+    lines += ["", ("Candidates: " + ", ".join(candidates) + ".") if candidates else
+              "No form meets both yet: every row above misses ActiveTrack's goal, GauzeRetrieve's skill on some "
+              "seed, or the seeds to decide."]
+    return lines
+
+
 def table(records: list[dict], task: str) -> list[str]:
     groups = group_figures(records)
     head = ("| variant | seeds | final return | steps to return ≥ 160 | camera losses after half | final α | "
@@ -249,6 +291,8 @@ def aggregate(results: str = "results") -> dict:
         plot_curves(records, task, out_dir / f"curves_{task}.png")
         plot_learner_metrics(records, task, out_dir / f"learner_{task}.png")
         lines += ["", f"![learning curves](curves_{task}.png)", "", f"![learner metrics](learner_{task}.png)"]
+    if any(t == "active_track" for _, t in groups) and any(t == "gauze_retrieve" for _, t in groups):
+        lines += [""] + both_tasks(groups)
     notes = out_dir / "notes.md"
     if notes.exists():
         lines += ["", "## Analysis", "", f"See [notes.md](notes.md): why the paper form trails IA-SAC, read by hand from the learner metrics of the reference runs."]

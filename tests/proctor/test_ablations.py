@@ -7,8 +7,8 @@ import math
 import pytest
 
 from common.learner import LearnerConfig
-from proctor.ablations import (PROTOCOLS, VARIANTS, aggregate, cell_key, cells, outcome, group_figures, run_ablations,
-                               run_cell, steps_to_return, train_config)
+from proctor.ablations import (PROTOCOLS, VARIANTS, aggregate, both_tasks, cell_key, cells, outcome, group_figures,
+                               run_ablations, run_cell, steps_to_return, train_config)
 
 
 def test_paper_variant_is_gail_sac_as_written():
@@ -101,3 +101,31 @@ def test_steps_to_return_and_outcome_from_the_numbers(tmp_path):
     readme = (tmp_path / "ablations" / "README.md").read_text()
     assert "| paper | 0,1 | 160.0 ± 10.0 | 200 ± 0 (1 never) | 1.0 ± 1.0 |" in readme
     assert "Not run yet on this task:" in readme and "gauze_retrieve" in readme
+
+
+def gauze_record(variant, seed, successes):
+    """A GauzeRetrieve cell: one evaluation per 1,000 env steps with these success rates."""
+    rows = [dict(env_steps=1000 * (i + 1), return_mean=0.0, success_rate=x, alpha=0.1) for i, x in enumerate(successes)]
+    return {"cell": dict(variant=variant, task="gauze_retrieve", seed=seed), "rows": rows,
+            "summary": dict(final_return=0.0, camera_losses_after_half=0, best_success_rate=max(successes))}
+
+
+def test_the_default_is_decided_on_both_tasks_with_three_seeds():
+    ia = [record("ia_sac", s, [150, 186.5]) for s in range(3)] + [gauze_record("ia_sac", s, [1, 1, 1, 1]) for s in range(3)]
+    # meets ActiveTrack's goal (faster, no losses, return within the spread) and keeps the skill on every seed
+    both = [record("alpha_cap", s, [165, 186.5]) for s in range(3)] + [
+        gauze_record("alpha_cap", s, [0.5, 1.0, 0.95, 0.95]) for s in range(3)]
+    # meets ActiveTrack's goal, loses the skill on one seed (its second half averages 0.5)
+    lost = [record("human_share", s, [165, 186.5]) for s in range(3)] + [
+        gauze_record("human_share", s, [1, 1, 1, 1] if s else [1, 1, 1, 0]) for s in range(3)]
+    # would qualify, but GauzeRetrieve has one seed
+    probe = [record("entropy_target", s, [165, 186.5]) for s in range(3)] + [gauze_record("entropy_target", 0, [1, 1, 1, 1])]
+    lines = both_tasks(group_figures(ia + both + lost + probe))
+    rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ") and "---" not in line}
+    assert rows["alpha_cap"].endswith("| met | 0.95 (0.95, 0.95, 0.95) | yes | yes |")
+    assert rows["human_share"].endswith("| met | 0.83 (0.50, 1.00, 1.00) | no | no |")
+    assert rows["entropy_target"].endswith("| yes | too few seeds |")
+    assert rows["ia_sac"].split(" | ")[5] == "—"  # the bar, not a candidate
+    assert lines[-1] == "Candidates: alpha_cap."
+    lines = both_tasks(group_figures(ia + lost + probe))
+    assert lines[-1].startswith("No form meets both yet")
