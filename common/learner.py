@@ -128,6 +128,12 @@ class LearnerConfig:
     """the critic's TD target carries the entropy term −α log π(a'|s') (Eq. 2, soft Q); False drops
     it (y = r + γ min Q̄), as RLPD's and jaxrl's `backup_entropy=False`: Q then values the reward
     alone and α acts in the actor's objective only"""
+    q_target_max: float | None = None
+    """upper bound of the critic's TD target y (clipped after it is formed): the most a return of the
+    task's reward can pay, so a critic that over-estimates past it is pulled back; None: unbounded.
+    Both tasks pay at most 100 (GauzeRetrieve 100 once, at the terminal lift; ActiveTrack at most 1
+    per step, and 1 / (1 − γ) = 100 at γ = 0.99); a soft Q is below the reward's Q while the policy's
+    entropy is negative (−α log π < 0), as in every run of the study"""
     critic_layer_norm: bool = False
     """normalise each hidden layer of both critics (and their targets) over its width before the
     ReLU (common.nets.DenseStack layer_norm), as RLPD's critics: bounds Q's extrapolation to actions
@@ -147,7 +153,8 @@ class LearnerConfig:
     best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
     paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
     entropy target to −6, share_entropy_target both that and the share; share_no_backup is the
-    share with −α log π dropped from the critic's target (backup_entropy False); share_layer_norm
+    share with −α log π dropped from the critic's target (backup_entropy False); share_q_clip the
+    share with the critic's target bounded by the task's largest return (q_target_max 100); share_layer_norm
     the share with layer-normalised critics (critic_layer_norm); share_d_regularised the share
     with D's label smoothing 0.1 and gradient penalty 10; share_mean_action the share with the GAIL
     term on the mean action (gail_action "mean"). A field the form sets but that is given
@@ -829,6 +836,8 @@ class Learner:
         self._run_qt.forward(x)
         q_next = self._q_out.amin(0)
         y = td_target(reward, terminated, q_next, logp_next, alpha if cfg.backup_entropy else 0.0, cfg.gamma)
+        if cfg.q_target_max is not None:
+            y.clamp_(max=cfg.q_target_max)
         self._x_obs.copy_(obs)
         self._x_act.copy_(action)
         self._run_q.forward(x)

@@ -33,6 +33,8 @@ GAIL_FORMS: dict[str, dict] = {
     # the default with the critic's target without −α log π (a Q of the reward alone)
     "share_no_backup": {"human_share": 0.5, "backup_entropy": False},
     "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
+    # the default with the critic's TD target clipped to the largest return either task pays (100)
+    "share_q_clip": {"human_share": 0.5, "q_target_max": 100.0},
     # the default with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
     # the default with the GAIL term on the mean action tanh(μ(s)), as IA-SAC's BC term: σ left to α
     "share_mean_action": {"human_share": 0.5, "gail_action": "mean"},

@@ -99,6 +99,13 @@ VARIANTS: dict[str, Variant] = {
                                 "steps, +30,700 at 40,000) as the success falls from 0.92 to 0 once R_E stops "
                                 "growing; the default with layer norm in both critics.",
                                 dict(GAIL_FORMS["share_layer_norm"])),
+    "share_q_clip": Variant("The skill is lost where the critic over-estimates past what the reward can pay: "
+                            "GauzeRetrieve pays 100 once, yet human_share seed 0's mean Q reaches +30,700 as its "
+                            "success falls from 0.92 to 0, and two of the four runs that lose the lift without "
+                            "D end at a mean Q of 109 and 131 (ia_sac-b0-s2: 0.00 sampled and as the mean "
+                            "action); the default with the critic's TD target clipped at 100, the largest "
+                            "return of either task (ActiveTrack: at most 1 per step, 1 / (1 − γ) = 100).",
+                            dict(GAIL_FORMS["share_q_clip"])),
     "share_d_regularised": Variant("α climbs at Adam's full rate (log α +lr per update) in every form with an "
                                    "unregularised D, because D trained every update on a fixed R_E grows its "
                                    "logits without bound (d_agent 0.04 -> 0.006, the imitation loss 6 -> 25 over "

@@ -237,6 +237,33 @@ def test_critic_target_carries_the_entropy_term_only_with_backup_entropy(backup_
         assert close == should_match
 
 
+def test_critic_target_is_clipped_at_q_target_max():
+    """q_target_max bounds the TD target from above: the critic's gradient is that of min(y, bound),
+    where the bound cuts some targets and leaves the others (so the clip is neither a no-op nor all)."""
+    bound = 0.0  # the rewards are N(0, 1) and Q starts near 0: about half the targets lie above
+    cfg = LearnerConfig(method="gail_sac", q_target_max=bound, **{**SMALL, "disc_min_human": 1})
+    learner = Learner(OBS, ACT, cfg)
+    learner.ingest(transitions(64, 0.3, seed=5))
+    learner.update(3)
+    pre = Learner(OBS, ACT, cfg)
+    pre.load_state_dict(learner.state_dict())
+    d = _replicate_draws(pre, "gail_sac")
+    learner.update(1)
+    b, eps = d["all"], d["eps"]
+    alpha = pre.log_alpha.detach().exp()
+    with torch.no_grad():
+        a_next, lp_next, _ = pre.actor.sample(b["next_obs"], eps[1])
+        q_next = pre.critic_target(b["next_obs"], a_next).amin(0)
+        y = td_target(b["reward"], b["terminated"], q_next, lp_next, alpha, cfg.gamma)
+    assert 0 < int((y > bound).sum()) < len(y)
+    params = list(pre.critic.parameters())
+    got = [p.grad for p in learner.critic.parameters()]
+    for target, should_match in ((y.clamp(max=bound), True), (y, False)):
+        grads = torch.autograd.grad(critic_loss(pre.critic(b["obs"], b["action"]), target), params)
+        close = all(torch.allclose(g, h, rtol=1e-4, atol=1e-6) for g, h in zip(grads, got))
+        assert close == should_match
+
+
 def test_direct_fused_adam_step_equals_optimizer_step():
     from common.learner import _FusedAdamStep
 

@@ -444,9 +444,13 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
     capped = digest(gail_form="alpha_cap")
     assert capped == digest(gail_form="paper", log_alpha_max=math.log(0.2))
     assert capped[1] <= math.log(0.2) + 1e-6 and capped != digest()  # init α 5 is held at 0.2 by the cap
+    # the bound 100 never binds at this test's scale (rewards N(0, 1)); 0 does, and a field given
+    # explicitly keeps its given value
+    at_test_scale = {"share_q_clip": {"q_target_max": 0.0}}
     for form, fields in GAIL_FORMS.items():  # every form is the run of its fields; only the default's is the default
-        assert digest(gail_form=form) == digest(**{"gail_form": "paper", **fields})
-        assert (digest(gail_form=form) == digest()) == (form == LearnerConfig().gail_form)
+        kw = at_test_scale.get(form, {})
+        assert digest(gail_form=form, **kw) == digest(**{"gail_form": "paper", **fields, **kw})
+        assert (digest(gail_form=form, **kw) == digest()) == (form == LearnerConfig().gail_form)
     assert LearnerConfig().gail_form == "human_share"  # the GAIL-SAC study's outcome (results/ablations/)
 
 
