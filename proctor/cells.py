@@ -78,7 +78,7 @@ def run_identity(cfg) -> dict:
 
 #: LearnerConfig fields added after identities were first stored, with the value that is the
 #: learner's behaviour from before they existed: a stored identity without one ran with that value
-LATER_LEARNER_FIELDS = {"backup_entropy": True, "critic_layer_norm": False}
+LATER_LEARNER_FIELDS = {"backup_entropy": True, "critic_layer_norm": False, "q_target_max": None}
 
 
 def stored_identity(record: dict) -> dict | None:
