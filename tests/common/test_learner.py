@@ -211,57 +211,54 @@ def test_hand_written_gradients_match_autograd(method, critic_layer_norm):
         check(loss_d, list(pre.disc.parameters()), [p.grad for p in learner.disc.parameters()])
 
 
+class CriticStep:
+    """One GAIL-SAC update's critic step, replicated by hand: the batch, the target's ingredients (from
+    the pre-update actor and target critic) and the critic gradients the learner's update left."""
+
+    def __init__(self, **kw):
+        self.cfg = LearnerConfig(method="gail_sac", **{**SMALL, "disc_min_human": 1, **kw})
+        learner = Learner(OBS, ACT, self.cfg)
+        learner.ingest(transitions(64, 0.3, seed=5))
+        learner.update(3)  # past the first steps, so Adam state and D are non-trivial
+        self.pre = Learner(OBS, ACT, self.cfg)
+        self.pre.load_state_dict(learner.state_dict())
+        d = _replicate_draws(self.pre, "gail_sac")
+        learner.update(1)
+        self.batch, eps = d["all"], d["eps"]
+        self.alpha = self.pre.log_alpha.detach().exp()
+        with torch.no_grad():
+            a_next, self.logp_next, _ = self.pre.actor.sample(self.batch["next_obs"], eps[1])
+            self.q_next = self.pre.critic_target(self.batch["next_obs"], a_next).amin(0)
+        self.got = [p.grad for p in learner.critic.parameters()]
+
+    def target(self, alpha) -> torch.Tensor:
+        b = self.batch
+        return td_target(b["reward"], b["terminated"], self.q_next, self.logp_next, alpha, self.cfg.gamma)
+
+    def matches(self, y: torch.Tensor) -> bool:
+        """Whether the learner's critic gradients are those of the TD loss against target `y`."""
+        params = list(self.pre.critic.parameters())
+        grads = torch.autograd.grad(critic_loss(self.pre.critic(self.batch["obs"], self.batch["action"]), y), params)
+        return all(torch.allclose(g, h, rtol=1e-4, atol=1e-6) for g, h in zip(grads, self.got))
+
+
 @pytest.mark.parametrize("backup_entropy", [True, False])
 def test_critic_target_carries_the_entropy_term_only_with_backup_entropy(backup_entropy):
     """backup_entropy=False drops −α log π(a'|s') from the TD target: the critic's gradient is that of
     y = r + γ min Q̄ (and differs from the soft target's, so the flag is not a no-op)."""
-    cfg = LearnerConfig(method="gail_sac", backup_entropy=backup_entropy, **{**SMALL, "disc_min_human": 1})
-    learner = Learner(OBS, ACT, cfg)
-    learner.ingest(transitions(64, 0.3, seed=5))
-    learner.update(3)
-    pre = Learner(OBS, ACT, cfg)
-    pre.load_state_dict(learner.state_dict())
-    d = _replicate_draws(pre, "gail_sac")
-    learner.update(1)
-    b, eps = d["all"], d["eps"]
-    alpha = pre.log_alpha.detach().exp()
-    with torch.no_grad():
-        a_next, lp_next, _ = pre.actor.sample(b["next_obs"], eps[1])
-        q_next = pre.critic_target(b["next_obs"], a_next).amin(0)
-    params = list(pre.critic.parameters())
-    got = [p.grad for p in learner.critic.parameters()]
-    for a, should_match in ((alpha, backup_entropy), (0.0, not backup_entropy)):
-        y = td_target(b["reward"], b["terminated"], q_next, lp_next, a, cfg.gamma)
-        grads = torch.autograd.grad(critic_loss(pre.critic(b["obs"], b["action"]), y), params)
-        close = all(torch.allclose(g, h, rtol=1e-4, atol=1e-6) for g, h in zip(grads, got))
-        assert close == should_match
+    step = CriticStep(backup_entropy=backup_entropy)
+    assert step.matches(step.target(step.alpha)) == backup_entropy
+    assert step.matches(step.target(0.0)) == (not backup_entropy)
 
 
 def test_critic_target_is_clipped_at_q_target_max():
     """q_target_max bounds the TD target from above: the critic's gradient is that of min(y, bound),
     where the bound cuts some targets and leaves the others (so the clip is neither a no-op nor all)."""
     bound = 0.0  # the rewards are N(0, 1) and Q starts near 0: about half the targets lie above
-    cfg = LearnerConfig(method="gail_sac", q_target_max=bound, **{**SMALL, "disc_min_human": 1})
-    learner = Learner(OBS, ACT, cfg)
-    learner.ingest(transitions(64, 0.3, seed=5))
-    learner.update(3)
-    pre = Learner(OBS, ACT, cfg)
-    pre.load_state_dict(learner.state_dict())
-    d = _replicate_draws(pre, "gail_sac")
-    learner.update(1)
-    b, eps = d["all"], d["eps"]
-    alpha = pre.log_alpha.detach().exp()
-    with torch.no_grad():
-        a_next, lp_next, _ = pre.actor.sample(b["next_obs"], eps[1])
-        q_next = pre.critic_target(b["next_obs"], a_next).amin(0)
-        y = td_target(b["reward"], b["terminated"], q_next, lp_next, alpha, cfg.gamma)
+    step = CriticStep(q_target_max=bound)
+    y = step.target(step.alpha)
     assert 0 < int((y > bound).sum()) < len(y)
-    params = list(pre.critic.parameters())
-    got = [p.grad for p in learner.critic.parameters()]
-    for target, should_match in ((y.clamp(max=bound), True), (y, False)):
-        grads = torch.autograd.grad(critic_loss(pre.critic(b["obs"], b["action"]), target), params)
-        close = all(torch.allclose(g, h, rtol=1e-4, atol=1e-6) for g, h in zip(grads, got))
-        assert close == should_match
+    assert step.matches(y.clamp(max=bound)) and not step.matches(y)
 
 
 def test_direct_fused_adam_step_equals_optimizer_step():
