@@ -98,6 +98,21 @@ def stored_identity(record: dict) -> dict | None:
     return run_identity(cfg)
 
 
+def superseded(record: dict, cfg) -> bool:
+    """Whether a finished record is no longer the run `cfg` makes at this code (its stored identity
+    differs, e.g. a default such as `LearnerConfig.gail_form` changed since): run it again."""
+    ident = stored_identity(record)
+    return ident is not None and ident != run_identity(cfg)
+
+
+def identity_tag(cfg) -> str:
+    """A short digest of the run's identity (8 hex digits): names the run directory of a cell run
+    again for a changed identity, so its checkpoint never mixes with the superseded run's."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(run_identity(cfg), sort_keys=True).encode()).hexdigest()[:8]
+
+
 def up_vs_train_config(cell: dict):
     """The `TrainConfig` a `train` cell of `proctor experiment up-vs-train` ran (proctor/up_vs_train.py)."""
     from proctor.train import TrainConfig

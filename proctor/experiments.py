@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import METHODS
-from proctor.cells import adopt_cells, git_commit, write_record
+from proctor.cells import adopt_cells, git_commit, identity_tag, superseded, write_record
 from proctor.evaluate import final_policy_figure
 
 @dataclass(frozen=True)
@@ -107,8 +107,25 @@ def run_cell(cell: dict, run_dir: str, result_path: str, deadline: float | None,
         record = {"cell": cell, "commit": commit, "summary": out, "rows": rows,
                   "final_policy": final_policy_scores(run_dir, log=log),
                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        if Path(result_path).exists():  # a run again of a superseded cell: keep the old record beside
+            keep_superseded(result_path)
         write_record(result_path, record, cfg)
     return {"cell": cell_key(cell), "complete": bool(out.get("complete"))}
+
+
+def is_superseded(result_path: Path, cell: dict) -> bool:
+    """Whether the finished record at `result_path` is another run than this code makes of `cell`."""
+    from proctor.train import TrainConfig
+
+    return superseded(json.loads(Path(result_path).read_text()), TrainConfig(**cell))
+
+
+def keep_superseded(result_path: Path) -> None:
+    """Move a record that a new run of its cell replaces to `cells/superseded/KEY-COMMIT.json`."""
+    path = Path(result_path)
+    commit = json.loads(path.read_text()).get("commit", "unknown")[:7]
+    (path.parent / "superseded").mkdir(exist_ok=True)
+    os.replace(path, path.parent / "superseded" / f"{path.stem}-{commit}.json")
 
 
 def run_experiment(name: str, profile_name: str = "full", results: str = "results", runs: str = "runs",
@@ -122,6 +139,7 @@ def run_experiment(name: str, profile_name: str = "full", results: str = "result
     cells' own lines then go only to their `train.log`, plain lines otherwise.
     """
     from proctor.progress import Progress
+    from proctor.train import TrainConfig
 
     profile = PROFILES[(name, profile_name)]
     out_dir = Path(results) / name / profile_name
@@ -135,8 +153,12 @@ def run_experiment(name: str, profile_name: str = "full", results: str = "result
         if (only and only not in cell_key(c)) or (cell_index is not None and i != cell_index):
             continue
         result_path = out_dir / "cells" / f"{cell_key(c)}.json"
+        run_dir = Path(runs) / "experiments" / name / profile_name / cell_key(c)
         if not result_path.exists():
-            todo.append((c, str(Path(runs) / "experiments" / name / profile_name / cell_key(c)), str(result_path)))
+            todo.append((c, str(run_dir), str(result_path)))
+        elif is_superseded(result_path, c):  # run again; the old record stays until the new one is written
+            log(f"[experiment] {cell_key(c)}: its record is another run than this code makes; running it again")
+            todo.append((c, f"{run_dir}.{identity_tag(TrainConfig(**c))}", str(result_path)))
     deadline = time.time() + 60 * max_minutes if max_minutes else None
     jobs = jobs or os.cpu_count() or 1
     log(f"[experiment] {name} ({profile_name}): {len(todo)} cell(s) to run, {jobs} at a time -> {out_dir}")
@@ -289,6 +311,7 @@ def mean_after_half(rows: list[dict], key: str) -> float:
 def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     """CSV, markdown table and plots of the finished cells of an experiment."""
     from common import plots
+    from proctor.train import TrainConfig
 
     profile = PROFILES[(name, profile_name)]
     out_dir = Path(results) / name / profile_name
@@ -335,10 +358,18 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                 v = np.array([x[key] for x in s], dtype=float)
                 return f"{v.mean():.2f} ± {v.std():.2f}"
 
+            stale = sum(superseded(r, TrainConfig(**r["cell"])) for r in recs)
+            code = ", ".join(sorted({r.get('commit', 'unknown')[:7] for r in recs})) + (
+                f" ({stale} superseded)" if stale else "")
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
                          f"{ms('steps_to_threshold')} | {ms('success_after_half') + ' | ' if retention else ''}"
-                         f"{final_policy_figure(recs)} | {', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
+                         f"{final_policy_figure(recs)} | {code} |")
+    stale = sorted(cell_key(r["cell"]) for r in records if superseded(r, TrainConfig(**r["cell"])))
+    if stale:
+        lines += ["", f"Superseded: {len(stale)} cell(s) ran another run than this code makes (a default or "
+                  f"method changed since; their rows say so); `proctor experiment {name} --profile {profile_name}` "
+                  f"runs them again: {', '.join(stale)}."]
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")

@@ -153,6 +153,11 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         differing = sorted(k for k, v in _comparable(dataclasses.asdict(cfg)).items()
                            if _comparable(state["config"]).get(k) != v)
+        if not differing and "identity" in state:  # the same flags, but a default may have changed since
+            from proctor.cells import run_identity
+
+            was, now = state["identity"]["learner"], run_identity(cfg)["learner"]
+            differing = sorted(f"learner.{k}" for k in now if was.get(k) != now[k])
         if differing:
             raise ValueError(f"{ckpt} belongs to a run with different settings: {differing}; "
                              "use another --run-dir or delete the checkpoint")
@@ -177,9 +182,14 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         bar = Progress(cfg.steps, "env steps", "train", initial=run.actor.env_steps)
         log = bar.note
 
+    from proctor.cells import run_identity
+
+    identity = run_identity(cfg)  # the resolved learner too: a resumed run checks it against its own
+
     def save() -> None:
         tmp = ckpt.with_suffix(".tmp")
-        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "run": run.state_dict()}, tmp)
+        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "identity": identity,
+                    "run": run.state_dict()}, tmp)
         os.replace(tmp, ckpt)
 
     try:
@@ -211,8 +221,8 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
                        env_steps_per_s=(run.actor.env_steps - t_start) / elapsed if elapsed > 0 else math.nan)
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         tmp = ckpt.with_suffix(".tmp")
-        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "complete": True,
-                    "summary": summary, "rows": run.rows, "policy": final_policy(run)}, tmp)
+        torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg), "identity": identity,
+                    "complete": True, "summary": summary, "rows": run.rows, "policy": final_policy(run)}, tmp)
         os.replace(tmp, ckpt)
         from common.plots import plot_learning_curve
 

@@ -165,3 +165,34 @@ def test_the_gauze_retrieve_table_says_whether_the_skill_is_kept(tmp_path):
     assert cols["final policy return: mean action / sampled (n)"] == "0.0 / 80.0 (1)"
     for plot in ("success_rate.png", "success_after_half.png"):
         assert (tmp_path / "results/gauze-retrieve/full" / plot).stat().st_size > 1000
+
+
+def test_a_cell_that_another_run_made_is_superseded_marked_and_kept_aside(tmp_path):
+    """A finished cell whose stored identity is not the run this code makes of it (here: GAIL-SAC's
+    default form changed since) is marked in the table, run again, and its old record kept aside."""
+    from proctor.cells import run_identity, superseded
+    from proctor.experiments import is_superseded, keep_superseded
+    from proctor.train import TrainConfig
+
+    out_dir = tmp_path / "results/active-track/full/cells"
+    out_dir.mkdir(parents=True)
+    grid = [c for c in cells(PROFILES[("active-track", "full")]) if c["method"] == "gail_sac"]
+    rows = [{"env_steps": 5000 * (i + 1), "return_mean": 170.0, "success_rate": 0.0, "camera_losses": 0} for i in range(2)]
+    for cell, form in ((grid[0], None), (grid[1], "paper")):
+        _write_grid_cell(out_dir, cell, rows, interventions=500)
+        path = out_dir / f"gail_sac-b{cell['budget']}-s{cell['seed']}.json"
+        record = json.loads(path.read_text())
+        record["identity"] = run_identity(TrainConfig(**cell, gail_form=form))  # the run that made it
+        path.write_text(json.dumps(record))
+    current, old = (out_dir / f"gail_sac-b{c['budget']}-s{c['seed']}.json" for c in grid[:2])
+    assert not is_superseded(current, grid[0]) and is_superseded(old, grid[1])
+    assert superseded(json.loads(old.read_text()), TrainConfig(**grid[1], gail_form="paper")) is False
+    aggregate("active-track", "full", str(tmp_path / "results"))
+    table = (tmp_path / "results/active-track/full/table.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| gail_sac |"))
+    assert row.endswith("abc1234 (1 superseded) |")
+    assert f"Superseded: 1 cell(s)" in table and old.stem in table and current.stem not in table.split("Superseded")[1]
+    keep_superseded(old)
+    assert not old.exists() and (out_dir / "superseded" / f"{old.stem}-abc1234.json").exists()
+    aggregate("active-track", "full", str(tmp_path / "results"))  # the old record no longer counts
+    assert "1 of 12 cells finished" in (tmp_path / "results/active-track/full/table.md").read_text()

@@ -55,6 +55,21 @@ def test_resume_refuses_a_different_config(tmp_path):
         run_training(small(tmp_path, "c", seed=4), log=quiet)
 
 
+@pytest.mark.parametrize("stop_at", [150, None], ids=["paused", "complete"])
+def test_resume_refuses_a_checkpoint_whose_learner_a_changed_default_made(tmp_path, stop_at):
+    """The same flags, but the learner the checkpoint's run resolved is not this code's (a default such
+    as the GAIL-SAC form changed since): resuming refuses, and a finished run is not passed off as it."""
+    import torch
+
+    run_training(small(tmp_path, "d"), log=quiet, stop_at=stop_at)
+    ckpt = tmp_path / "d" / "checkpoint.pt"
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    state["identity"]["learner"]["q_target_max"] = 1.0  # as if that run's default had been another
+    torch.save(state, ckpt)
+    with pytest.raises(ValueError, match=r"different settings: \['learner.q_target_max'\]"):
+        run_training(small(tmp_path, "d"), log=quiet)
+
+
 def test_sac_runs_without_human(tmp_path):
     out = run_training(small(tmp_path, "s", method="sac", steps=300, budget=500), log=quiet)
     assert out["interventions"] == 0 and out["budget"] == 0 and out["human_steps"] == 0
