@@ -447,10 +447,11 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
     # the bound 100 never binds at this test's scale (rewards N(0, 1)); 0 does, and a field given
     # explicitly keeps its given value
     at_test_scale = {"share_q_clip": {"q_target_max": 0.0}}
+    default = digest(**at_test_scale.get(LearnerConfig().gail_form, {}))
     for form, fields in GAIL_FORMS.items():  # every form is the run of its fields; only the default's is the default
         kw = at_test_scale.get(form, {})
         assert digest(gail_form=form, **kw) == digest(**{"gail_form": "paper", **fields, **kw})
-        assert (digest(gail_form=form, **kw) == digest()) == (form == LearnerConfig().gail_form)
+        assert (digest(gail_form=form, **kw) == default) == (form == LearnerConfig().gail_form)
     assert LearnerConfig().gail_form == "human_share"  # the GAIL-SAC study's outcome (results/ablations/)
 
 
