@@ -105,6 +105,14 @@ def superseded(record: dict, cfg) -> bool:
     return ident is not None and ident != run_identity(cfg)
 
 
+def keep_superseded(result_path) -> None:
+    """Move a record that a new run of its cell replaces to `superseded/KEY-COMMIT.json` beside it."""
+    path = Path(result_path)
+    commit = json.loads(path.read_text()).get("commit", "unknown")[:7]
+    (path.parent / "superseded").mkdir(exist_ok=True)
+    os.replace(path, path.parent / "superseded" / f"{path.stem}-{commit}.json")
+
+
 def identity_tag(cfg) -> str:
     """A short digest of the run's identity (8 hex digits): names the run directory of a cell run
     again for a changed identity, so its checkpoint never mixes with the superseded run's."""
@@ -141,7 +149,8 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
     targets: (TrainConfig, result path, record fields) per grid cell. A source cell is taken only
     when its run's identity equals the target's (`run_identity`); the copy keeps the source's rows,
     summary and commit, and names the file it came from (`adopted_from`). A cell that is itself
-    adopted is not adopted again (take it from where it came). Returns the paths written."""
+    adopted is not adopted again (take it from where it came). A target that holds a superseded record
+    (`superseded`) is filled too, its old record kept under `superseded/`. Returns the paths written."""
     sources = []
     for p in sorted(Path(source).glob("*.json")):
         record = json.loads(p.read_text())
@@ -150,13 +159,16 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
             sources.append((ident, p, record))
     written = []
     for cfg, result_path, fields in targets:
-        if Path(result_path).exists():
+        old = Path(result_path).exists()
+        if old and not superseded(json.loads(Path(result_path).read_text()), cfg):
             continue
         want = run_identity(cfg)
         match = next(((p, r) for ident, p, r in sources if ident == want), None)
         if match is None:
             continue
         p, r = match
+        if old:  # a superseded cell: the same run as this code makes replaces it; the old record stays aside
+            keep_superseded(result_path)
         record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
                   "finished": r["finished"], "identity": want, "adopted_from": str(p)}
         write_record(result_path, record)

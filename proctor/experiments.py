@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import METHODS
-from proctor.cells import adopt_cells, git_commit, identity_tag, superseded, write_record
+from proctor.cells import adopt_cells, git_commit, identity_tag, keep_superseded, superseded, write_record
 from proctor.evaluate import final_policy_figure
 
 @dataclass(frozen=True)
@@ -118,14 +118,6 @@ def is_superseded(result_path: Path, cell: dict) -> bool:
     from proctor.train import TrainConfig
 
     return superseded(json.loads(Path(result_path).read_text()), TrainConfig(**cell))
-
-
-def keep_superseded(result_path: Path) -> None:
-    """Move a record that a new run of its cell replaces to `cells/superseded/KEY-COMMIT.json`."""
-    path = Path(result_path)
-    commit = json.loads(path.read_text()).get("commit", "unknown")[:7]
-    (path.parent / "superseded").mkdir(exist_ok=True)
-    os.replace(path, path.parent / "superseded" / f"{path.stem}-{commit}.json")
 
 
 def run_experiment(name: str, profile_name: str = "full", results: str = "results", runs: str = "runs",

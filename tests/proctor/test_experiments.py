@@ -170,8 +170,8 @@ def test_the_gauze_retrieve_table_says_whether_the_skill_is_kept(tmp_path):
 def test_a_cell_that_another_run_made_is_superseded_marked_and_kept_aside(tmp_path):
     """A finished cell whose stored identity is not the run this code makes of it (here: GAIL-SAC's
     default form changed since) is marked in the table, run again, and its old record kept aside."""
-    from proctor.cells import run_identity, superseded
-    from proctor.experiments import is_superseded, keep_superseded
+    from proctor.cells import keep_superseded, run_identity, superseded
+    from proctor.experiments import is_superseded
     from proctor.train import TrainConfig
 
     out_dir = tmp_path / "results/active-track/full/cells"
@@ -192,7 +192,17 @@ def test_a_cell_that_another_run_made_is_superseded_marked_and_kept_aside(tmp_pa
     row = next(line for line in table.splitlines() if line.startswith("| gail_sac |"))
     assert row.endswith("abc1234 (1 superseded) |")
     assert f"Superseded: 1 cell(s)" in table and old.stem in table and current.stem not in table.split("Superseded")[1]
-    keep_superseded(old)
-    assert not old.exists() and (out_dir / "superseded" / f"{old.stem}-abc1234.json").exists()
-    aggregate("active-track", "full", str(tmp_path / "results"))  # the old record no longer counts
-    assert "1 of 12 cells finished" in (tmp_path / "results/active-track/full/table.md").read_text()
+    # the same run as this code makes, finished elsewhere, replaces it; the old record is kept aside
+    source = tmp_path / "elsewhere"
+    source.mkdir()
+    (source / "same-run.json").write_text(json.dumps({**json.loads(old.read_text()), "commit": "fed4321",
+                                                      "finished": "2026-12-19T00:00:00",
+                                                      "identity": run_identity(TrainConfig(**grid[1]))}))
+    written = adopt_into_experiment("active-track", "full", str(source), results=str(tmp_path / "results"))
+    assert written == [str(old)] and json.loads(old.read_text())["commit"] == "fed4321"
+    assert (out_dir / "superseded" / f"{old.stem}-abc1234.json").exists() and not is_superseded(old, grid[1])
+    aggregate("active-track", "full", str(tmp_path / "results"))
+    table = (tmp_path / "results/active-track/full/table.md").read_text()
+    assert "2 of 12 cells finished" in table and "Superseded" not in table  # the kept one is not counted
+    keep_superseded(current)  # what a run again does before it writes the new record
+    assert not current.exists() and (out_dir / "superseded" / f"{current.stem}-abc1234.json").exists()
