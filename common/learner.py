@@ -148,10 +148,11 @@ class LearnerConfig:
     human_share: float | None = None
     """share of R_E transitions in each SAC batch (critic and actor), the rest from R_A (RLPD's
     symmetric sampling is 0.5); taken only while both hold data; None: uniform over R = R_A ∪ R_E"""
-    gail_form: str = "human_share"
-    """which GAIL-SAC (method gail_sac) of GAIL_FORMS: human_share (the default, the GAIL-SAC study's
-    best-supported form: results/ablations/) takes half of each SAC batch from R_E (human_share 0.5);
-    paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
+    gail_form: str = "share_q_clip"
+    """which GAIL-SAC (method gail_sac) of GAIL_FORMS: share_q_clip (the default, the GAIL-SAC study's
+    best-supported form on both tasks: results/ablations/) takes half of each SAC batch from R_E
+    (human_share 0.5) and clips the critic's TD target at 100, the largest return either task pays
+    (q_target_max); human_share is the share alone (the default before); paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
     entropy target to −6, share_entropy_target both that and the share; share_no_backup is the
     share with −α log π dropped from the critic's target (backup_entropy False); share_q_clip the
     share with the critic's target bounded by the task's largest return (q_target_max 100); share_layer_norm

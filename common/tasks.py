@@ -23,7 +23,7 @@ METHODS = ("sac", "hi_sac", "ia_sac", "gail_sac")
 #: The named forms of GAIL-SAC (method gail_sac): the LearnerConfig fields each one sets. "paper" is
 #: Eq. 10-12 exactly (ω = 4, D trained before every update, α auto-tuned without bound); the others
 #: are outcomes of the GAIL-SAC study (results/ablations/, where each is a variant of the same name).
-#: LearnerConfig.gail_form's default is "human_share", the study's best-supported form.
+#: LearnerConfig.gail_form's default is "share_q_clip", the study's best-supported form on both tasks.
 GAIL_FORMS: dict[str, dict] = {
     "paper": {},
     "alpha_cap": {"log_alpha_max": math.log(0.2)},  # α ≤ 0.2: the temperature cannot run away

@@ -104,7 +104,8 @@ class LearnerServiceConfig:
     """torch device of the learning core: cpu, or cuda (cuda:N) on a GPU node (LearnerConfig.device);
     none: LearnerConfig's (cpu)"""
     gail_form: str | None = None
-    """which GAIL-SAC (LearnerConfig.gail_form: paper, alpha_cap, human_share); none: LearnerConfig's"""
+    """which GAIL-SAC (LearnerConfig.gail_form, a form of common.tasks.GAIL_FORMS: share_q_clip,
+    human_share, paper, ...); none: LearnerConfig's (share_q_clip)"""
     learner: dict = field(default_factory=dict)
     """overrides of LearnerConfig fields (batch_size, hidden, lr, omega, buffer_capacity, ...)"""
 

@@ -12,8 +12,8 @@ from common.learner import (Learner, LearnerConfig, Policy, alpha_loss, bc_loss,
 
 OBS, ACT = 4, 2
 #: small nets and batches; GAIL-SAC in the paper's form (Eq. 10-12 with uniform batches over R), whose
-#: terms these tests write out (the default form, human_share, differs in the batches only:
-#: tests/common/test_learner_variants.py)
+#: terms these tests write out (the default form, share_q_clip, differs in the batches and in the
+#: critic target's bound: tests/common/test_learner_variants.py, test_critic_target_is_clipped_at_q_target_max)
 SMALL = dict(hidden=(32, 32), batch_size=16, learning_starts=0, buffer_capacity=500, seed=3, gail_form="paper")
 
 

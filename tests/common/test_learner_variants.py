@@ -452,7 +452,7 @@ def test_a_gail_form_is_the_same_run_as_its_fields():
         kw = at_test_scale.get(form, {})
         assert digest(gail_form=form, **kw) == digest(**{"gail_form": "paper", **fields, **kw})
         assert (digest(gail_form=form, **kw) == default) == (form == LearnerConfig().gail_form)
-    assert LearnerConfig().gail_form == "human_share"  # the GAIL-SAC study's outcome (results/ablations/)
+    assert LearnerConfig().gail_form == "share_q_clip"  # the GAIL-SAC study's outcome (results/ablations/)
 
 
 def _one_gail_update(**kw) -> Learner:
