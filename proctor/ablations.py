@@ -204,8 +204,8 @@ def both_tasks(groups: dict) -> list[str]:
     head = ("| variant | seeds AT / GR | AT final return | AT steps to 160 | AT camera losses after half | AT goal | "
             "GR mean success after half (per seed) | GR skill kept on every seed | candidate |")
     lines = ["## Both tasks: which form is the default", "",
-             f"The default GAIL-SAC (`LearnerConfig.gail_form`) is **{LearnerConfig().gail_form}**. A form can "
-             f"replace it when it has {DECISION_SEEDS} seeds on both tasks, meets ActiveTrack's goal (IA-SAC's "
+             f"The default GAIL-SAC (`LearnerConfig.gail_form`) is **{LearnerConfig().gail_form}**. A form is a "
+             f"candidate for the default when it has {DECISION_SEEDS} seeds on both tasks, meets ActiveTrack's goal (IA-SAC's "
              f"final return within the seeds' spread, faster to 160, no camera loss after 5,000 steps) and keeps "
              f"GauzeRetrieve's skill on every seed (mean success after half ≥ {SKILL_KEPT}).", "",
              head, "|" + "---|" * (head.count("|") - 1)]
