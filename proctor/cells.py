@@ -171,6 +171,8 @@ def adopt_cells(targets: list[tuple], source: Path) -> list[str]:
             keep_superseded(result_path)
         record = {**fields, "commit": r["commit"], "summary": r["summary"], "rows": r["rows"],
                   "finished": r["finished"], "identity": want, "adopted_from": str(p)}
+        if "final_policy" in r:  # the finished policy scored both ways (proctor.evaluate)
+            record["final_policy"] = r["final_policy"]
         write_record(result_path, record)
         written.append(str(result_path))
     return written

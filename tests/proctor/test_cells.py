@@ -97,10 +97,13 @@ def test_an_identity_stored_before_a_learner_field_existed_ran_that_fields_old_b
     old_identity = run_identity(now)
     for name in LATER_LEARNER_FIELDS:
         del old_identity["learner"][name]
+    scored = {"deterministic": {"success_rate": 0.5}, "sampled": {"success_rate": 0.75}}
     write_record(tmp_path / "src" / "old.json", {"cell": cell, "summary": {}, "rows": [], "commit": "abc1234",
-                                                "finished": "2026-12-15T00:00:00", "identity": old_identity})
+                                                "finished": "2026-12-15T00:00:00", "identity": old_identity,
+                                                "final_policy": scored})
     for form, adopted in (("human_share", True), ("share_no_backup", False), ("share_layer_norm", False)):
         target = tmp_path / form / "gail_sac-b500-s0.json"
         written = adopt_cells([(TrainConfig(**cell, gail_form=form), target, {"cell": cell})], tmp_path / "src")
         assert bool(written) == adopted, form
-    assert json.loads((tmp_path / "human_share" / "gail_sac-b500-s0.json").read_text())["identity"] == run_identity(now)
+    adopted = json.loads((tmp_path / "human_share" / "gail_sac-b500-s0.json").read_text())
+    assert adopted["identity"] == run_identity(now) and adopted["final_policy"] == scored  # the scores come along
