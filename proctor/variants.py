@@ -106,6 +106,11 @@ VARIANTS: dict[str, Variant] = {
                             "action); the default with the critic's TD target clipped at 100, the largest "
                             "return of either task (ActiveTrack: at most 1 per step, 1 / (1 − γ) = 100).",
                             dict(GAIL_FORMS["share_q_clip"])),
+    "ia_q_clip": Variant("IA-SAC loses GauzeRetrieve's lift too (0.46 and 0.71 after half on seeds 0 and 1), and its "
+                         "mean Q climbs past the 100 the reward can pay as it does (seed 0: 93 -> 144 over 30,000-34,000 "
+                         "steps as the success falls from 1.00 to 0; alpha_cap seed 1: 76 -> 390): if the clip that "
+                         "keeps share_q_clip's lift is the general fix, IA-SAC with the same bound keeps it as well.",
+                         {"q_target_max": GAIL_FORMS["share_q_clip"]["q_target_max"]}, method="ia_sac"),
     "share_d_regularised": Variant("α climbs at Adam's full rate (log α +lr per update) in every form with an "
                                    "unregularised D, because D trained every update on a fixed R_E grows its "
                                    "logits without bound (d_agent 0.04 -> 0.006, the imitation loss 6 -> 25 over "
