@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--results", default="results")
     exp.add_argument("--runs", default="runs")
     exp.add_argument("--aggregate-only", action="store_true", help="only rebuild the tables and plots")
-    exp.add_argument("--adopt", metavar="DIR", help="first fill missing cells from the finished cells in DIR (e.g. "
+    exp.add_argument("--adopt", metavar="DIR", help="first fill missing and superseded cells from the finished cells in DIR (e.g. "
                                                     "results/up-vs-train/cells, results/ablations/cells) that are the same "
                                                     "run: equal resolved config")
     from proctor.ablations import add_arguments as ablations_arguments
