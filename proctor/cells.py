@@ -19,6 +19,7 @@ import os
 import subprocess
 from pathlib import Path
 
+from proctor.train import run_identity  # noqa: F401 (a train run's identity; used here and re-exported)
 from proctor.variants import VARIANTS, train_config
 
 
@@ -52,28 +53,6 @@ def write_record(path, record: dict, cfg=None) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(record) + "\n")
     os.replace(tmp, path)
-
-
-def run_identity(cfg) -> dict:
-    """What makes a `proctor train` run what it is: its resolved config without the run directory and
-    the device, with the learner's resolved fields (a GAIL-SAC form and the fields it sets are one run).
-
-    Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
-    code are the same run: their replay and weight digests agree. JSON-normalised (as stored)."""
-    from common.learner import RUNTIME_FIELDS
-    from services.learner.core import LearnerServiceConfig
-
-    c = cfg.resolved()
-    d = dataclasses.asdict(c)
-    for name in ("run_dir", "device", "gail_form", "learner"):
-        d.pop(name)
-    service = LearnerServiceConfig(method=c.method, seed=c.seed, learning_starts=c.learning_starts,
-                                   gail_form=c.gail_form, learner=dict(c.learner))
-    learner = dataclasses.asdict(service.learner_config())  # the LearnerConfig the run's learner builds
-    for name in (*RUNTIME_FIELDS, "gail_form"):
-        learner.pop(name)
-    d["learner"] = learner
-    return json.loads(json.dumps(d))
 
 
 #: LearnerConfig fields added after identities were first stored, with the value that is the

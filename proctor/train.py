@@ -114,6 +114,27 @@ TRAIN_OPTIONS = tuple(Option(name, choices=choices) for name, choices in (
     ("gail_form", tuple(GAIL_FORMS))))
 
 
+def run_identity(cfg) -> dict:
+    """What makes a `proctor train` run what it is: its resolved config without the run directory and
+    the device, with the learner's resolved fields (a GAIL-SAC form and the fields it sets are one run).
+
+    Runs are deterministic (the `--sync` digest tests), so two runs with equal identities at the same
+    code are the same run: their replay and weight digests agree. JSON-normalised (as stored)."""
+    from common.learner import RUNTIME_FIELDS
+
+    c = cfg.resolved()
+    d = dataclasses.asdict(c)
+    for name in ("run_dir", "device", "gail_form", "learner"):
+        d.pop(name)
+    service = LearnerServiceConfig(method=c.method, seed=c.seed, learning_starts=c.learning_starts,
+                                   gail_form=c.gail_form, learner=dict(c.learner))
+    learner = dataclasses.asdict(service.learner_config())  # the LearnerConfig the run's learner builds
+    for name in (*RUNTIME_FIELDS, "gail_form"):
+        learner.pop(name)
+    d["learner"] = learner
+    return json.loads(json.dumps(d))
+
+
 def cell_name(cfg: TrainConfig) -> str:
     return f"{cfg.task}-{cfg.method}-b{cfg.budget}-s{cfg.seed}"
 
@@ -154,8 +175,6 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         differing = sorted(k for k, v in _comparable(dataclasses.asdict(cfg)).items()
                            if _comparable(state["config"]).get(k) != v)
         if not differing and "identity" in state:  # the same flags, but a default may have changed since
-            from proctor.cells import run_identity
-
             was, now = state["identity"]["learner"], run_identity(cfg)["learner"]
             differing = sorted(f"learner.{k}" for k in now if was.get(k) != now[k])
         if differing:
@@ -181,8 +200,6 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
 
         bar = Progress(cfg.steps, "env steps", "train", initial=run.actor.env_steps)
         log = bar.note
-
-    from proctor.cells import run_identity
 
     identity = run_identity(cfg)  # the resolved learner too: a resumed run checks it against its own
 
