@@ -152,11 +152,10 @@ class LearnerConfig:
     """which GAIL-SAC (method gail_sac) of GAIL_FORMS: share_q_clip (the default, the GAIL-SAC study's
     best-supported form on both tasks: results/ablations/) takes half of each SAC batch from R_E
     (human_share 0.5) and clips the critic's TD target at 100, the largest return either task pays
-    (q_target_max); human_share is the share alone (the default before); paper is Eq. 10-12 exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the
-    entropy target to −6, share_entropy_target both that and the share; share_no_backup is the
-    share with −α log π dropped from the critic's target (backup_entropy False); share_q_clip the
-    share with the critic's target bounded by the task's largest return (q_target_max 100); share_layer_norm
-    the share with layer-normalised critics (critic_layer_norm); share_d_regularised the share
+    (q_target_max); human_share is the share alone (the default before); paper is Eq. 10-12
+    exactly; alpha_cap bounds α ≤ 0.2 (log_alpha_max); entropy_target sets the entropy target to
+    −6, share_entropy_target both that and the share; share_no_backup is the share with −α log π
+    dropped from the critic's target (backup_entropy False); share_layer_norm the share with layer-normalised critics (critic_layer_norm); share_d_regularised the share
     with D's label smoothing 0.1 and gradient penalty 10; share_mean_action the share with the GAIL
     term on the mean action (gail_action "mean"). A field the form sets but that is given
     explicitly keeps its given value"""

@@ -322,6 +322,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
+    superseded_keys = {cell_key(r["cell"]) for r in records if superseded(r, TrainConfig(**r["cell"]))}
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:
         groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
@@ -350,18 +351,17 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                 v = np.array([x[key] for x in s], dtype=float)
                 return f"{v.mean():.2f} ± {v.std():.2f}"
 
-            stale = sum(superseded(r, TrainConfig(**r["cell"])) for r in recs)
+            stale = sum(cell_key(r["cell"]) in superseded_keys for r in recs)
             code = ", ".join(sorted({r.get('commit', 'unknown')[:7] for r in recs})) + (
                 f" ({stale} superseded)" if stale else "")
             lines.append(f"| {method} | {budget} | {len(s)} | {ms('final_return')} | {ms('best_return')} | "
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
                          f"{ms('steps_to_threshold')} | {ms('success_after_half') + ' | ' if retention else ''}"
                          f"{final_policy_figure(recs)} | {code} |")
-    stale = sorted(cell_key(r["cell"]) for r in records if superseded(r, TrainConfig(**r["cell"])))
-    if stale:
-        lines += ["", f"Superseded: {len(stale)} cell(s) ran another run than this code makes (a default or "
+    if superseded_keys:
+        lines += ["", f"Superseded: {len(superseded_keys)} cell(s) ran another run than this code makes (a default or "
                   f"method changed since; their rows say so); `proctor experiment {name} --profile {profile_name}` "
-                  f"runs them again: {', '.join(stale)}."]
+                  f"runs them again: {', '.join(sorted(superseded_keys))}."]
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")

@@ -169,13 +169,14 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = run_dir / CHECKPOINT_NAME
+    identity = run_identity(cfg)  # the resolved learner too: a resumed run checks it against its own
     state = None
     if ckpt.exists():
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         differing = sorted(k for k, v in _comparable(dataclasses.asdict(cfg)).items()
                            if _comparable(state["config"]).get(k) != v)
         if not differing and "identity" in state:  # the same flags, but a default may have changed since
-            was, now = state["identity"]["learner"], run_identity(cfg)["learner"]
+            was, now = state["identity"]["learner"], identity["learner"]
             differing = sorted(f"learner.{k}" for k in now if was.get(k) != now[k])
         if differing:
             raise ValueError(f"{ckpt} belongs to a run with different settings: {differing}; "
@@ -200,8 +201,6 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
 
         bar = Progress(cfg.steps, "env steps", "train", initial=run.actor.env_steps)
         log = bar.note
-
-    identity = run_identity(cfg)  # the resolved learner too: a resumed run checks it against its own
 
     def save() -> None:
         tmp = ckpt.with_suffix(".tmp")
