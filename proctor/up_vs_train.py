@@ -9,7 +9,11 @@ evaluation every 100 steps over 5 episodes of 200 steps):
   so a gap between `train` and `up` that `up1` shares is asynchrony itself, not the second actor.
 
 Finished cells are kept as JSON under `results/up-vs-train/cells/` with the git commit that made
-them; a `train` cell in progress resumes from its checkpoint, an `up` cell is run again whole.
+them and the run's identity: the resolved config of the cell's `proctor train` run, which the same
+cores resolve in `proctor up` (proctor/cells.py). A record whose identity this code no longer makes
+(a default such as `LearnerConfig.gail_form` changed since) is superseded: its row says so and the
+cell is run again, the old record kept under `cells/superseded/`. A `train` cell in progress resumes
+from its checkpoint, an `up` cell is run again whole.
 After each invocation the cells are aggregated into `results/up-vs-train/table.md` and
 `learning_curves.png` (mean ± std over seeds per method and topology).
 
@@ -29,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import GAIL_FORMS, METHODS
-from proctor.cells import write_record
+from proctor.cells import identity_tag, keep_superseded, superseded, up_vs_train_config, write_record
 
 TASK, STEPS = "active_track", 10_000
 TOPOLOGIES = ("train", "up")
@@ -74,23 +78,21 @@ def cell_path(results: str, topology: str, method: str, seed: int, gail_form: st
 
 
 def run_cell(topology: str, method: str, seed: int, runs: str, results: str, steps: int = STEPS,
-             commit: str | None = None, gail_form: str | None = None) -> str:
+             commit: str | None = None, gail_form: str | None = None, run_dir: str | None = None) -> str:
     """Run one cell to the end and store its summary and metrics rows with `commit`, the code that
     ran it (taken when the experiment starts: later commits do not change a running cell); returns its key."""
     from common.evaluation import read_metrics
 
     key = cell_key(topology, method, seed)
     cell = cell_spec(topology, method, seed, steps, gail_form)
-    run_dir = experiment_dir(runs, gail_form) / key
+    run_dir = Path(run_dir) if run_dir else experiment_dir(runs, gail_form) / key
     t0 = time.time()
-    cfg = None  # an `up` cell is not a `proctor train` run: it stores no identity
+    cfg = up_vs_train_config(cell)  # an `up` cell's cores resolve the same config: it stores the same identity
     if topology == "train":
         import dataclasses
 
-        from proctor.cells import up_vs_train_config
         from proctor.train import run_training
 
-        cfg = up_vs_train_config(cell)
         out = run_training(dataclasses.replace(cfg, run_dir=str(run_dir)),
                            log=lambda msg: print(f"[{key}] {msg}", flush=True))
         rows = out.pop("rows")
@@ -104,7 +106,7 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
                 "--task", TASK, "--method", method, "--seed", str(seed), "--steps", str(steps),
                 "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml"),
                 *(["--gail-form", gail_form] if gail_form else [])]
-        log = experiment_dir(runs, gail_form) / f"{key}.log"
+        log = run_dir.parent / f"{run_dir.name}.log"
         log.parent.mkdir(parents=True, exist_ok=True)
         with log.open("w") as f:
             code = subprocess.call(argv, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
@@ -118,8 +120,35 @@ def run_cell(topology: str, method: str, seed: int, runs: str, results: str, ste
               "final_policy": final_policy_scores(run_dir, log=lambda msg: print(f"[{key}] {msg}", flush=True)),
               "wall_s": round(time.time() - t0, 1), "commit": commit or git_commit(),
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    write_record(cell_path(results, topology, method, seed, gail_form), record, cfg)
+    result_path = cell_path(results, topology, method, seed, gail_form)
+    if result_path.exists():  # a run again of a superseded cell: keep the old record beside
+        keep_superseded(result_path)
+    write_record(result_path, record, cfg)
     return key
+
+
+def is_superseded(record: dict) -> bool:
+    """Whether a finished record is another run than this code makes of its cell (proctor.cells.superseded)."""
+    return superseded(record, up_vs_train_config(record["cell"]))
+
+
+def cells_to_run(results: str, runs: str, seeds, methods, topologies, steps: int = STEPS,
+                 gail_form: str | None = None) -> list[tuple]:
+    """(topology, method, seed, run directory) of every cell without a record or with a superseded one.
+    A cell run again gets a run directory of its own, named by the new identity's digest, so its
+    checkpoint never mixes with the superseded run's."""
+    todo = []
+    for seed in seeds:
+        for method in methods:
+            for topology in topologies:
+                run_dir = experiment_dir(runs, gail_form) / cell_key(topology, method, seed)
+                path = cell_path(results, topology, method, seed, gail_form)
+                if not path.exists():
+                    todo.append((topology, method, seed, str(run_dir)))
+                elif is_superseded(json.loads(path.read_text())):
+                    cfg = up_vs_train_config(cell_spec(topology, method, seed, steps, gail_form))
+                    todo.append((topology, method, seed, f"{run_dir}.{identity_tag(cfg)}"))
+    return todo
 
 
 def adopt_train_cells(source: str, results: str, seeds, methods, steps: int = STEPS,
@@ -147,6 +176,8 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
     lines = ["| method | topology | seeds | final return (mean ± std) | per seed | human steps | last human step | commits |",
              "|---|---|---|---|---|---|---|---|"]
     table = {}
+    superseded_keys = {cell_key(r["cell"]["topology"], r["cell"]["method"], r["cell"]["seed"])
+                       for r in records if is_superseded(r)}
     for method in METHODS:
         for topology in TOPOLOGIES + EXTRA_TOPOLOGIES:
             recs = sorted(groups.get((method, topology), []), key=lambda r: r["cell"]["seed"])
@@ -156,10 +187,15 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
             human = [r["summary"].get("human_steps") for r in recs]
             last = [r["summary"].get("last_human_env_step") for r in recs]
             commits = sorted({short_commit(r["commit"]) for r in recs})
+            stale = sum(cell_key(topology, method, r["cell"]["seed"]) in superseded_keys for r in recs)
             table[f"{method}/{topology}"] = {"seeds": [r["cell"]["seed"] for r in recs], "final": finals}
             lines.append(f"| {method} | {topology} | {','.join(str(r['cell']['seed']) for r in recs)} | "
                          f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
-                         f"{', '.join(str(h) for h in human)} | {', '.join(str(x) for x in last)} | {', '.join(commits)} |")
+                         f"{', '.join(str(h) for h in human)} | {', '.join(str(x) for x in last)} | {', '.join(commits)}{f' ({stale} superseded)' if stale else ''} |")
+    if superseded_keys:
+        lines += ["", f"Superseded: {len(superseded_keys)} cell(s) ran another run than this code makes (a default "
+                  f"changed since; their rows say so); `proctor experiment up-vs-train` runs them again: "
+                  f"{', '.join(sorted(superseded_keys))}."]
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records:
         from common import plots
@@ -194,20 +230,19 @@ def main(argv=None) -> int:
     if args.adopt:
         for path in adopt_train_cells(args.adopt, args.results, seeds, methods, args.steps, args.gail_form):
             print(f"[up-vs-train] adopted {path}", flush=True)
-    todo = []
-    for seed in seeds:
-        for method in methods:
-            for topology in args.topologies.split(","):
-                if not cell_path(args.results, topology, method, seed, args.gail_form).exists():
-                    todo.append((topology, method, seed))
+    todo = cells_to_run(args.results, args.runs, seeds, methods, args.topologies.split(","), args.steps, args.gail_form)
+    for topology, method, seed, run_dir in todo:
+        if cell_path(args.results, topology, method, seed, args.gail_form).exists():
+            print(f"[up-vs-train] {cell_key(topology, method, seed)}: its record is another run than this code "
+                  f"makes; running it again in {run_dir}", flush=True)
     if not args.aggregate_only and todo:
         print(f"[up-vs-train] {len(todo)} cell(s) to run, {args.jobs} at a time", flush=True)
         import multiprocessing
 
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             commit = git_commit()
-            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps, commit, args.gail_form): (t, m, s)
-                       for t, m, s in todo}
+            futures = {pool.submit(run_cell, t, m, s, args.runs, args.results, args.steps, commit, args.gail_form, rd): (t, m, s)
+                       for t, m, s, rd in todo}
             for f in as_completed(futures):
                 try:
                     print(f"[up-vs-train] {f.result()}: done", flush=True)

@@ -65,3 +65,34 @@ def test_a_forms_train_cells_are_adopted_from_its_ablation_runs(tmp_path):
     record = json.loads((cells / "train-gail_sac-s0.json").read_text())
     assert record["cell"]["gail_form"] == "share_entropy_target" and record["summary"]["final_return"] == 180.0
     assert record["adopted_from"].endswith("share_entropy_target-active_track-s0.json")
+
+
+def test_a_record_of_another_default_is_superseded_run_again_and_marked(tmp_path):
+    """A record whose identity is not the run this code makes (here: GAIL-SAC's form of an older
+    default) is marked in the table and is run again in a run directory of its own; a record of this
+    code's run, in either topology, is left alone."""
+    import dataclasses
+
+    from proctor.cells import up_vs_train_config, write_record
+    from proctor.up_vs_train import cell_spec, cells_to_run
+
+    cells = tmp_path / "results" / "up-vs-train" / "cells"
+    for topology, form in (("train", "human_share"), ("up", None)):
+        cell = cell_spec(topology, "gail_sac", 0, 200)
+        cfg = up_vs_train_config(cell)
+        if form:
+            cfg = dataclasses.replace(cfg, gail_form=form)
+        rows = [{"env_steps": 200, "return_mean": 170.0, "camera_losses": 0}]
+        write_record(cells / f"{topology}-gail_sac-s0.json",
+                     {"cell": cell, "summary": {"human_steps": 10, "last_human_env_step": 90}, "rows": rows,
+                      "commit": "abc1234", "finished": "2026-12-15T00:00:00"}, cfg)
+    runs = str(tmp_path / "runs")
+    todo = cells_to_run(str(tmp_path / "results"), runs, [0, 1], ["gail_sac"], ["train", "up"], steps=200)
+    assert [(t, s) for t, _, s, _ in todo] == [("train", 0), ("train", 1), ("up", 1)]
+    rerun = todo[0][3]
+    assert rerun.startswith(str(tmp_path / "runs" / "up-vs-train" / "train-gail_sac-s0.")) and len(rerun.rsplit(".", 1)[1]) == 8
+    aggregate(str(tmp_path / "results"))
+    table = (tmp_path / "results" / "up-vs-train" / "table.md").read_text()
+    assert "| gail_sac | train | 0 | 170.0 ± 0.0 | 170.0 | 10 | 90 | abc1234 (1 superseded) |" in table
+    assert "| gail_sac | up | 0 | 170.0 ± 0.0 | 170.0 | 10 | 90 | abc1234 |" in table
+    assert "Superseded: 1 cell(s)" in table and table.rstrip().endswith("train-gail_sac-s0.")
