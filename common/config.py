@@ -40,6 +40,23 @@ def parse_flag(text: str) -> bool:
     raise ValueError(f"expected one of {_TRUE + _FALSE}, got {text!r}")
 
 
+def parse_assignments(items) -> dict:
+    """`KEY=VALUE` strings (a `--set` flag's values) as a dict; VALUE is parsed as JSON, else kept as
+    text. An item without `=` is a SystemExit naming it."""
+    import json
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def parse_csv(text: str) -> tuple[str, ...] | None:
     """`a,b` as ('a', 'b'); an empty list as None."""
     items = tuple(s.strip() for s in str(text).split(",") if s.strip())

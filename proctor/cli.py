@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 
-from common.config import add_options, option_values
+from common.config import add_options, option_values, parse_assignments
 from common.tasks import METHODS, TASK_NAMES
 from services.run import SERVICE_COMMANDS, run_service
 
@@ -35,13 +36,25 @@ def cmd_demo(args) -> int:
     return run_demo(episodes=args.episodes, seed=args.seed)
 
 
+def train_config_from_args(args):
+    """The `TrainConfig` of `proctor train`'s flags; `--set KEY=VALUE` and `--batch-size` override
+    LearnerConfig fields, as `proctor learner`'s do. An unknown field is a SystemExit naming it."""
+    from common.learner import LearnerConfig
+    from proctor.train import TRAIN_OPTIONS, TrainConfig
+
+    learner = parse_assignments(args.set)
+    if args.batch_size:
+        learner["batch_size"] = args.batch_size
+    unknown = sorted(set(learner) - {f.name for f in dataclasses.fields(LearnerConfig)})
+    if unknown:
+        raise SystemExit(f"--set: {', '.join(unknown)} is no LearnerConfig field")
+    return TrainConfig(**option_values(args, TRAIN_OPTIONS), learner=learner)
+
+
 def cmd_train(args) -> int:
-    from proctor.train import TRAIN_OPTIONS, TrainConfig, run_training
+    from proctor.train import run_training
 
-    learner = {"batch_size": args.batch_size} if args.batch_size else {}
-    cfg = TrainConfig(**option_values(args, TRAIN_OPTIONS), learner=learner)
-    import dataclasses
-
+    cfg = train_config_from_args(args)
     print("[train] config " + json.dumps(dataclasses.asdict(cfg.resolved())))
     summary = run_training(cfg, progress=True)
     summary.pop("rows")
@@ -159,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_options(train, TrainConfig, TRAIN_OPTIONS)
     train.add_argument("--batch-size", type=int, help="the learner's batch size (default: LearnerConfig's)")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="any other LearnerConfig field (VALUE parsed as JSON), repeatable; as `proctor learner --set`")
     train.set_defaults(func=cmd_train)
 
     ev = sub.add_parser("eval", help="score a checkpoint's policy (train's or up's) as the mean action and "

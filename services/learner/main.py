@@ -29,7 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.config import Option, add_options, option_values
+from common.config import Option, add_options, option_values, parse_assignments
 from common.tasks import GAIL_FORMS, METHODS, TASK_NAMES
 from services.learner.core import CHECKPOINT_NAME, LearnerService, LearnerServiceConfig
 
@@ -74,15 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args) -> LearnerServiceConfig:
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            overrides[key] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[key] = value
+    overrides = parse_assignments(args.set)
     if args.batch_size:
         overrides["batch_size"] = args.batch_size
     if args.hidden:

@@ -97,3 +97,26 @@ def test_the_gail_form_flag_reaches_the_learner_of_the_serial_topology():
     cfg = TrainConfig(**option_values(args, TRAIN_OPTIONS))
     assert cfg.serial_config().learner == {"gail_form": "alpha_cap"}
     assert TrainConfig(**option_values(build_parser().parse_args(["train"]), TRAIN_OPTIONS)).serial_config().learner == {}
+
+
+def test_set_overrides_any_learner_field_as_the_distributed_learner_does():
+    """`proctor train --set KEY=VALUE` reaches the run's learner (its identity) like `proctor learner
+    --set`; an unknown field or an item without `=` is refused by name before anything runs."""
+    from proctor.cli import build_parser, train_config_from_args
+    from proctor.train import run_identity
+    from services.learner.main import add_arguments, config_from_args
+
+    argv = ["--method", "ia_sac", "--set", "q_target_max=100", "--set", "omega=2.5", "--batch-size", "64"]
+    cfg = train_config_from_args(build_parser().parse_args(["train", *argv]))
+    learner = run_identity(cfg)["learner"]
+    assert (learner["q_target_max"], learner["omega"], learner["batch_size"]) == (100, 2.5, 64)
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    service = config_from_args(parser.parse_args(argv))
+    assert (service.learner["q_target_max"], service.learner["omega"], service.learner["batch_size"]) == (100, 2.5, 64)
+    for bad, named in ((["--set", "q_target_maxx=100"], "q_target_maxx"), (["--set", "q_target_max"], "q_target_max")):
+        with pytest.raises(SystemExit) as exc:
+            train_config_from_args(build_parser().parse_args(["train", *bad]))
+        assert named in str(exc.value)
