@@ -57,6 +57,15 @@ def parse_assignments(items) -> dict:
     return out
 
 
+def check_learner_fields(overrides: dict) -> None:
+    """SystemExit naming the keys of `overrides` that are no LearnerConfig field (a `--set` typo)."""
+    from common.learner import LearnerConfig
+
+    unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(LearnerConfig)})
+    if unknown:
+        raise SystemExit(f"--set: {', '.join(unknown)} is no LearnerConfig field")
+
+
 def parse_csv(text: str) -> tuple[str, ...] | None:
     """`a,b` as ('a', 'b'); an empty list as None."""
     items = tuple(s.strip() for s in str(text).split(",") if s.strip())

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import yaml
 
-from common.config import Option, add_options, option_values
+from common.config import Option, add_options, check_learner_fields, option_values, parse_assignments
 from common.tasks import CONTROL_PERIOD, GAIL_FORMS, METHODS, TASK_NAMES
 
 ROUTER_IMAGE = "eclipse/zenoh"
@@ -102,6 +102,9 @@ class UpConfig:
     gail_form: str | None = None
     """which GAIL-SAC the learner runs, a form of common.tasks.GAIL_FORMS (passed as PROCTOR_GAIL_FORM; none:
     $PROCTOR_GAIL_FORM or LearnerConfig's)"""
+    learner_set: tuple[str, ...] = ()
+    """KEY=VALUE overrides of LearnerConfig fields for the learner, as `proctor train --set` (passed as
+    PROCTOR_LEARNER_SET, space-separated, which `proctor learner` reads before its own --set)"""
 
 
 def interpolate(value: str, env: dict) -> str:
@@ -268,6 +271,8 @@ def compose_variables(cfg: UpConfig, run_dir: Path) -> dict[str, str]:
         variables["PROCTOR_DEVICE"] = cfg.device
     if cfg.gail_form:
         variables["PROCTOR_GAIL_FORM"] = cfg.gail_form
+    if cfg.learner_set:
+        variables["PROCTOR_LEARNER_SET"] = " ".join(cfg.learner_set)
     return variables
 
 
@@ -545,11 +550,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_options(parser, UpConfig, UP_OPTIONS)
     parser.add_argument("--only", action="append", default=[], help="run only this service (repeatable)")
     parser.add_argument("--without", action="append", default=[], help="leave this service out (repeatable)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="any LearnerConfig field for the learner (VALUE parsed as JSON, no spaces), repeatable")
 
 
 def config_from_args(args) -> UpConfig:
     """The UpConfig of parsed `proctor up` flags; SystemExit with the reason if they are bad."""
-    cfg = UpConfig(**option_values(args, UP_OPTIONS), services=args.only, without=args.without)
+    cfg = UpConfig(**option_values(args, UP_OPTIONS), services=args.only, without=args.without,
+                   learner_set=tuple(getattr(args, "set", ())))
+    check_learner_fields(parse_assignments(cfg.learner_set))
+    if any(" " in item for item in cfg.learner_set):
+        raise SystemExit(f"--set: a value may not hold a space, got {[i for i in cfg.learner_set if ' ' in i]}")
     if cfg.actors < 1:
         raise SystemExit("--actors must be at least 1")
     if not cfg.control_period >= 0:

@@ -29,7 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.config import Option, add_options, option_values, parse_assignments
+from common.config import Option, add_options, check_learner_fields, option_values, parse_assignments
 from common.tasks import GAIL_FORMS, METHODS, TASK_NAMES
 from services.learner.core import CHECKPOINT_NAME, LearnerService, LearnerServiceConfig
 
@@ -74,7 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args) -> LearnerServiceConfig:
-    overrides = parse_assignments(args.set)
+    overrides = parse_assignments(os.environ.get("PROCTOR_LEARNER_SET", "").split() + list(args.set))
+    check_learner_fields(overrides)
     if args.batch_size:
         overrides["batch_size"] = args.batch_size
     if args.hidden:

@@ -94,6 +94,25 @@ def test_compose_variables_reach_every_service(monkeypatch):
         assert compose_variables(cfg, ROOT)["PROCTOR_GAIL_FORM"] == form
 
 
+
+def test_learner_fields_set_on_proctor_up_reach_its_learner(monkeypatch):
+    """`proctor up --set KEY=VALUE` reaches the compose learner's LearnerConfig (as PROCTOR_LEARNER_SET),
+    as `proctor train --set` reaches the serial one; a field that is no LearnerConfig's is refused."""
+    import argparse
+
+    from services.up import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    cfg = config_from_args(parser.parse_args(["--compose", str(ROOT / "compose.yaml"), "--actors", "1", "--method", "ia_sac",
+                                              "--set", "q_target_max=100", "--set", "hidden=[64,64]"]))
+    services = load_services(cfg, compose_variables(cfg, Path("/r")))
+    learner = parsed_service("learner", services, monkeypatch).learner_config()
+    assert (learner.q_target_max, tuple(learner.hidden)) == (100, (64, 64))
+    for bad in (["--set", "q_target_maxx=100"], ["--set", "omega= 2"]):
+        with pytest.raises(SystemExit):
+            config_from_args(parser.parse_args(["--compose", str(ROOT / "compose.yaml"), *bad]))
+
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose (Debian's package) not installed")
 def test_docker_compose_validates_the_file():
     out = subprocess.run(["docker-compose", "-f", str(ROOT / "compose.yaml"), "config"], capture_output=True, text=True)
