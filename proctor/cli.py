@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from common.config import add_options, option_values, parse_assignments
+from common.config import add_options, check_learner_fields, option_values, parse_assignments
 from common.tasks import METHODS, TASK_NAMES
 from services.run import SERVICE_COMMANDS, run_service
 
@@ -39,15 +39,12 @@ def cmd_demo(args) -> int:
 def train_config_from_args(args):
     """The `TrainConfig` of `proctor train`'s flags; `--set KEY=VALUE` and `--batch-size` override
     LearnerConfig fields, as `proctor learner`'s do. An unknown field is a SystemExit naming it."""
-    from common.learner import LearnerConfig
     from proctor.train import TRAIN_OPTIONS, TrainConfig
 
     learner = parse_assignments(args.set)
     if args.batch_size:
         learner["batch_size"] = args.batch_size
-    unknown = sorted(set(learner) - {f.name for f in dataclasses.fields(LearnerConfig)})
-    if unknown:
-        raise SystemExit(f"--set: {', '.join(unknown)} is no LearnerConfig field")
+    check_learner_fields(learner)
     return TrainConfig(**option_values(args, TRAIN_OPTIONS), learner=learner)
 
 
