@@ -92,6 +92,14 @@ def keep_superseded(result_path) -> None:
     os.replace(path, path.parent / "superseded" / f"{path.stem}-{commit}.json")
 
 
+def superseded_lines(keys, command: str) -> list[str]:
+    """The table lines that list an experiment's superseded cells (none: no lines); `command` runs them again."""
+    if not keys:
+        return []
+    return ["", f"Superseded: {len(keys)} cell(s) ran another run than this code makes (a default or method "
+            f"changed since; their rows say so); `{command}` runs them again: {', '.join(sorted(keys))}."]
+
+
 def identity_tag(cfg) -> str:
     """A short digest of the run's identity (8 hex digits): names the run directory of a cell run
     again for a changed identity, so its checkpoint never mixes with the superseded run's."""

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import METHODS
-from proctor.cells import adopt_cells, git_commit, identity_tag, keep_superseded, superseded, write_record
+from proctor.cells import adopt_cells, git_commit, identity_tag, keep_superseded, superseded, superseded_lines, write_record
 from proctor.evaluate import final_policy_figure
 
 @dataclass(frozen=True)
@@ -358,10 +358,7 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
                          f"{ms('camera_losses_after_half')} | {ms('train_camera_losses')} | {ms('best_success_rate')} | "
                          f"{ms('steps_to_threshold')} | {ms('success_after_half') + ' | ' if retention else ''}"
                          f"{final_policy_figure(recs)} | {code} |")
-    if superseded_keys:
-        lines += ["", f"Superseded: {len(superseded_keys)} cell(s) ran another run than this code makes (a default or "
-                  f"method changed since; their rows say so); `proctor experiment {name} --profile {profile_name}` "
-                  f"runs them again: {', '.join(sorted(superseded_keys))}."]
+    lines += superseded_lines(superseded_keys, f"proctor experiment {name} --profile {profile_name}")
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks import GAIL_FORMS, METHODS
-from proctor.cells import identity_tag, keep_superseded, superseded, up_vs_train_config, write_record
+from proctor.cells import identity_tag, keep_superseded, superseded, superseded_lines, up_vs_train_config, write_record
 
 TASK, STEPS = "active_track", 10_000
 TOPOLOGIES = ("train", "up")
@@ -192,10 +192,7 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
             lines.append(f"| {method} | {topology} | {','.join(str(r['cell']['seed']) for r in recs)} | "
                          f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
                          f"{', '.join(str(h) for h in human)} | {', '.join(str(x) for x in last)} | {', '.join(commits)}{f' ({stale} superseded)' if stale else ''} |")
-    if superseded_keys:
-        lines += ["", f"Superseded: {len(superseded_keys)} cell(s) ran another run than this code makes (a default "
-                  f"changed since; their rows say so); `proctor experiment up-vs-train` runs them again: "
-                  f"{', '.join(sorted(superseded_keys))}."]
+    lines += superseded_lines(superseded_keys, "proctor experiment up-vs-train")
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
     if records:
         from common import plots

@@ -557,7 +557,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> UpConfig:
     """The UpConfig of parsed `proctor up` flags; SystemExit with the reason if they are bad."""
     cfg = UpConfig(**option_values(args, UP_OPTIONS), services=args.only, without=args.without,
-                   learner_set=tuple(getattr(args, "set", ())))
+                   learner_set=tuple(args.set))
     check_learner_fields(parse_assignments(cfg.learner_set))
     if any(" " in item for item in cfg.learner_set):
         raise SystemExit(f"--set: a value may not hold a space, got {[i for i in cfg.learner_set if ' ' in i]}")

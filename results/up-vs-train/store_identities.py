@@ -42,16 +42,15 @@ def identity_then(record: dict) -> dict:
 
 
 def main(argv) -> int:
-    records = sorted(ROOT.glob("results/up-vs-train/**/cells/*.json"))
+    records = [(path, json.loads(path.read_text())) for path in sorted(ROOT.glob("results/up-vs-train/**/cells/*.json"))]
     checked = 0
-    for path in records:
-        record = json.loads(path.read_text())
-        if "identity" in record and record["cell"]["topology"] == "train":
+    for path, record in records:
+        # an adopted record keeps its source's commit but the identity of the run it stands for: no check
+        if "identity" in record and record["cell"]["topology"] == "train" and "adopted_from" not in record:
             assert identity_then(record) == stored_identity(record), f"the rule disagrees with {path}"
             checked += 1
     written = []
-    for path in records:
-        record = json.loads(path.read_text())
+    for path, record in records:
         if "identity" not in record and record["cell"]["topology"] != "train":
             written.append(path)
             if "--check" not in argv:
