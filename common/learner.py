@@ -547,6 +547,8 @@ class Learner:
         self.disc_updates = 0
         self.disc_due = 0  # `ingested` count from which D is next trained (disc_every_env_steps)
         self.ingested = 0
+        # TD targets the bound (q_target_max) has cut, over the run; a tensor, so counting costs no sync
+        self._targets_clipped = torch.zeros((), dtype=torch.int64, device=dev)
         self._last: dict[str, float] = {}
 
     def _build_runners(self) -> None:
@@ -837,6 +839,7 @@ class Learner:
         q_next = self._q_out.amin(0)
         y = td_target(reward, terminated, q_next, logp_next, alpha if cfg.backup_entropy else 0.0, cfg.gamma)
         if cfg.q_target_max is not None:
+            self._targets_clipped += (y > cfg.q_target_max).sum()
             y.clamp_(max=cfg.q_target_max)
         self._x_obs.copy_(obs)
         self._x_act.copy_(action)
@@ -942,6 +945,7 @@ class Learner:
         m.update({
             "updates": self.updates,
             "disc_updates": self.disc_updates,
+            "q/targets_clipped": int(self._targets_clipped),
             "policy_version": self.policy_version,
             "ingested": self.ingested,
             "replay/agent": len(self.replay.agent),
@@ -977,7 +981,7 @@ class Learner:
             "torch_gen_device": self.device.type,
             "act_gen": self._act_gen.get_state(),
             "counters": {"updates": self.updates, "disc_updates": self.disc_updates, "ingested": self.ingested,
-                         "disc_due": self.disc_due},
+                         "disc_due": self.disc_due, "targets_clipped": int(self._targets_clipped)},
             "last_metrics": dict(self._last),
         }
 
@@ -1015,6 +1019,7 @@ class Learner:
         self._act_gen.set_state(state["act_gen"])
         self.updates, self.disc_updates, self.ingested = int(c["updates"]), int(c["disc_updates"]), int(c["ingested"])
         self.disc_due = int(c.get("disc_due", 0))  # checkpoints from before the env-step schedule: 0
+        self._targets_clipped.fill_(int(c.get("targets_clipped", 0)))  # from before the count: 0
         self._last = dict(state.get("last_metrics", {}))
 
     @classmethod

@@ -223,7 +223,10 @@ class CriticStep:
         self.pre = Learner(OBS, ACT, self.cfg)
         self.pre.load_state_dict(learner.state_dict())
         d = _replicate_draws(self.pre, "gail_sac")
+        self.clipped_before = learner.metrics()["q/targets_clipped"]
+        self.clipped_restored = self.pre.metrics()["q/targets_clipped"]  # through the checkpoint
         learner.update(1)
+        self.clipped_after = learner.metrics()["q/targets_clipped"]
         self.batch, eps = d["all"], d["eps"]
         self.alpha = self.pre.log_alpha.detach().exp()
         with torch.no_grad():
@@ -259,6 +262,17 @@ def test_critic_target_is_clipped_at_q_target_max():
     y = step.target(step.alpha)
     assert 0 < int((y > bound).sum()) < len(y)
     assert step.matches(y.clamp(max=bound)) and not step.matches(y)
+
+
+def test_the_learner_counts_the_targets_its_bound_cuts_and_keeps_the_count_in_its_checkpoint():
+    """q/targets_clipped grows by the targets above q_target_max in each update (what tells a run where
+    the bound binds), survives state_dict/load_state_dict, and stays 0 without a bound."""
+    bound = 0.0
+    step = CriticStep(q_target_max=bound)
+    assert step.clipped_before > 0 and step.clipped_restored == step.clipped_before
+    assert step.clipped_after - step.clipped_before == int((step.target(step.alpha) > bound).sum())
+    unbounded = CriticStep()
+    assert unbounded.clipped_before == unbounded.clipped_after == 0
 
 
 def test_direct_fused_adam_step_equals_optimizer_step():
