@@ -190,3 +190,23 @@ def test_trained_env_steps_is_where_proctor_train_would_be(utd):
     s.step(s.updates_due())
     assert s.trained_env_steps == 100 == s.weights_message()["env_steps"]
     assert s.stats()["trained_env_steps"] == 100
+
+
+def test_learner_stats_carry_the_count_of_targets_the_bound_cut_through_the_wire_and_a_restore(tmp_path):
+    """`proctor up`'s path of q/targets_clipped: the `losses` map of `learner_stats` holds the learner's
+    count (one target per batch row and update), it survives encode/decode and a checkpoint restore,
+    and it is 0 without a bound."""
+    cut_all = dict(SMALL, q_target_max=-1e9)  # below every target: each update cuts batch_size of them
+    a = service(learner=cut_all)
+    a.on_transitions(make_batch("a", 0, n=60))
+    updates = a.step(a.updates_due())
+    assert updates > 0
+    sent = decode("learner_stats", encode("learner_stats", a.stats_message()))
+    assert sent["stats"]["losses"]["q/targets_clipped"] == updates * SMALL["batch_size"]
+    b = service(learner=cut_all)
+    b.restore(a.checkpoint(tmp_path / "learner.pt"))
+    assert b.stats()["losses"]["q/targets_clipped"] == updates * SMALL["batch_size"]
+    plain = service()
+    plain.on_transitions(make_batch("a", 0, n=60))
+    plain.step(plain.updates_due())
+    assert plain.stats()["losses"]["q/targets_clipped"] == 0
