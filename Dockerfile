@@ -9,6 +9,7 @@ RUN if [ -n "$TORCH_INDEX_URL" ]; then pip install --no-cache-dir torch==2.13.0 
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
+COPY proctor ./proctor
 RUN pip install --no-cache-dir .
 VOLUME ["/runs"]
 ENTRYPOINT []
