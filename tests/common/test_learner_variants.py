@@ -1,13 +1,20 @@
-"""Learner ablation knobs (issue 11): each changes what it should, and the defaults change nothing.
+"""Learner ablation knobs: each changes what it should, and the defaults change nothing.
 
-Real torch, small nets, the real update path. The digests below were computed with the code of
-commit 27d2e88 (before any knob existed) by `digest()` on the same data: the default config's
-update must stay bit-identical to it (for gail_sac the paper's form, Eq. 10-12 with ω = 4; the
-default GAIL-SAC form is a knob too).
+Real torch, small nets, the real update path. "The defaults change nothing" is checked against the
+code from before any knob existed (commit 27d2e88's `common/`, taken from this clone's git history
+and run in a subprocess on this machine, on the same data): the default config's update must be
+bit-identical to it (for gail_sac the paper's form, Eq. 10-12 with ω = 4; the default GAIL-SAC form
+is a knob too). Both sides run here, so the comparison holds on any CPU and library build; a digest
+written down on another machine would not (float kernels differ between CPUs and builds).
 """
 import hashlib
 import io
 import math
+import pickle
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,13 +24,9 @@ from common.learner import Learner, LearnerConfig, discriminator_loss, gradient_
 from common.nets import Discriminator
 from tests.common.test_learner import ACT, OBS, SMALL, transitions
 
-BEFORE_KNOBS = {  # sha256 of every network, target critic and log α after 40 updates (commit 27d2e88)
-    "sac": "106dea94c87d5c3c073b78a072e389161d0c30d9ef9fc16c0def3b4d38eace81",
-    "hi_sac": "22671cb48365e0213e06fe87ea62e6d19dc19d55fe57f6f469fdc5b1a38ba7ef",
-    "ia_sac": "87d899954e0aea982e3322fdb5ba70377b6e50ccfc0e16aa07b3e3897ad83d23",
-    "gail_sac": "1ba4ad669b47a55cb90d8648cfddcb1c066ee449a957d3d03219c29b76aa5054",
-}
-
+METHODS = ("gail_sac", "hi_sac", "ia_sac", "sac")
+BEFORE_KNOBS_COMMIT = "27d2e88"  # the last commit before the first knob (and before LearnerConfig.device)
+REPO = Path(__file__).resolve().parents[2]
 
 def digest(learner: Learner) -> str:
     h = hashlib.sha256()
@@ -35,27 +38,77 @@ def digest(learner: Learner) -> str:
     return h.hexdigest()
 
 
+def training_data(method: str) -> dict:
+    return transitions(300, human_fraction=0.0 if method == "sac" else 0.3, seed=1)
+
+
 def trained(method: str, **knobs) -> Learner:
     """40 updates on fixed data; GAIL-SAC in the paper's form unless `knobs` name another."""
     learner = Learner(OBS, ACT, LearnerConfig(method=method, **{**SMALL, **knobs}))
-    learner.ingest(transitions(300, human_fraction=0.0 if method == "sac" else 0.3, seed=1))
+    learner.ingest(training_data(method))
     learner.update(40)
     return learner
 
 
-@pytest.mark.parametrize("method", sorted(BEFORE_KNOBS))
-def test_default_update_is_bit_identical_to_before_the_knobs(method):
-    assert digest(trained(method)) == BEFORE_KNOBS[method]
+#: run in a fresh interpreter with the old tree first on sys.path: `digest(trained(method))` as that
+#: code computes it (it has no gail_form: its GAIL-SAC is the paper's form)
+_OLD_RUN = textwrap.dedent("""
+    import hashlib, pickle, sys
+    sys.path.insert(0, sys.argv[1])
+    import common.learner
+    assert common.learner.__file__.startswith(sys.argv[1]), common.learner.__file__
+    from common.learner import Learner, LearnerConfig
+    cfg, data = pickle.load(open(sys.argv[2], "rb"))
+    for method, batch in data.items():
+        learner = Learner(cfg["obs"], cfg["act"], LearnerConfig(method=method, **cfg["kw"]))
+        learner.ingest(batch)
+        learner.update(40)
+        h = hashlib.sha256()
+        for name in ("actor", "critic", "critic_target", "disc"):
+            for k, v in sorted(getattr(learner, name).state_dict().items()):
+                h.update(f"{name}.{k}".encode())
+                h.update(v.detach().numpy().astype("<f4").tobytes())
+        h.update(learner.log_alpha.detach().numpy().astype("<f4").tobytes())
+        print(method, h.hexdigest())
+""")
+
+
+@pytest.fixture(scope="module")
+def before_knobs(tmp_path_factory) -> dict[str, str]:
+    """{method: digest} of 40 updates by the code of BEFORE_KNOBS_COMMIT, computed now on this machine."""
+    tree = tmp_path_factory.mktemp("before_knobs")
+    try:
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", BEFORE_KNOBS_COMMIT, "common"],
+                                 capture_output=True, check=True, timeout=60).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        pytest.skip(f"needs git (Debian package git) and a clone with commit {BEFORE_KNOBS_COMMIT} "
+                    f"(a full clone, or `git fetch --unshallow`): {e}")
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True, timeout=60)
+    kw = {k: v for k, v in SMALL.items() if k != "gail_form"}
+    args = tree / "args.pkl"
+    args.write_bytes(pickle.dumps(({"obs": OBS, "act": ACT, "kw": kw}, {m: training_data(m) for m in METHODS})))
+    out = subprocess.run([sys.executable, "-c", _OLD_RUN, str(tree), str(args)], cwd=tree,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    digests = dict(line.split() for line in out.stdout.splitlines())
+    assert sorted(digests) == sorted(METHODS)
+    return digests
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_default_update_is_bit_identical_to_before_the_knobs(method, before_knobs):
+    assert digest(trained(method)) == before_knobs[method]
 
 
 def test_each_knob_changes_gail_sac():
     """Every knob set away from its default changes the weights (none is silently ignored)."""
+    default = digest(trained("gail_sac"))
     knobs = [dict(disc_every_env_steps=50), dict(disc_action_clip=0.05), dict(human_action_clip=0.05),
              dict(disc_input_noise=0.1), dict(disc_grad_penalty=1.0), dict(disc_label_smoothing=0.1),
              dict(fixed_alpha=0.2), dict(log_alpha_max=-0.01), dict(human_share=0.5),
              dict(gail_states="human")]
     for k in knobs:
-        assert digest(trained("gail_sac", **k)) != BEFORE_KNOBS["gail_sac"], k
+        assert digest(trained("gail_sac", **k)) != default, k
 
 
 def saturated_human(n: int, seed: int = 0) -> dict:
@@ -353,12 +406,13 @@ def test_bad_knobs_are_rejected_by_name(bad, word):
         LearnerConfig(**bad)
 
 
-# --- LearnerConfig.device (issue 11 item 5): the same code on every device ---
+# --- LearnerConfig.device: the same code on every device ---
 
 
-@pytest.mark.parametrize("method", sorted(BEFORE_KNOBS))
-def test_device_cpu_is_bit_identical_to_the_default(method):
-    assert digest(trained(method, device="cpu")) == BEFORE_KNOBS[method]
+@pytest.mark.parametrize("method", METHODS)
+def test_device_cpu_is_bit_identical_to_the_default(method, before_knobs):
+    """device="cpu" (the default, given explicitly) is the run of the code from before devices existed."""
+    assert digest(trained(method, device="cpu")) == before_knobs[method]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
