@@ -300,32 +300,40 @@ def mean_after_half(rows: list[dict], key: str) -> float:
     return float(np.mean(late)) if late else math.nan
 
 
-def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
-    """CSV, markdown table and plots of the finished cells of an experiment."""
-    from common import plots
-    from proctor.train import TrainConfig
-
-    profile = PROFILES[(name, profile_name)]
-    out_dir = Path(results) / name / profile_name
-    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+def experiment_records(out_dir: Path, task: str) -> list[dict]:
+    """The finished cells under `out_dir/cells/`, each summary given its steps to the task's threshold
+    and its mean success after half (what the tables show beside the stored figures)."""
     records = load_cells(out_dir)
-    expected = len(cells(profile))
     for r in records:
-        r["summary"]["steps_to_threshold"] = steps_to_threshold(profile.task, r["rows"])
+        r["summary"]["steps_to_threshold"] = steps_to_threshold(task, r["rows"])
         r["summary"]["success_after_half"] = mean_after_half(r["rows"], "success_rate")
-    rows = [r["summary"] for r in records]
-    if rows:
-        with (out_dir / "cells.csv").open("w", newline="") as f:
-            fields = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return",
-                      "best_success_rate", "camera_losses_after_half", "train_camera_losses", "interventions",
-                      "demo_steps", "steps_to_threshold", "env_steps_per_s"]
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
-    superseded_keys = {cell_key(r["cell"]) for r in records if superseded(r, TrainConfig(**r["cell"]))}
+    return records
+
+
+def group_cells(records: list[dict]) -> dict[tuple[str, int], list[dict]]:
+    """(method, budget) -> its finished cells."""
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:
         groups.setdefault((r["cell"]["method"], r["cell"]["budget"]), []).append(r)
+    return groups
+
+
+def table_text(name: str, profile_name: str, results: str = "results", kept: tuple[str, str] | None = None) -> str:
+    """The markdown of `table.md` from the finished cells. `kept`: (directory under `results/name/`,
+    profile) of a grid of older code kept for comparison, whose cells are not run again."""
+    profile = PROFILES[(name, kept[1] if kept else profile_name)]
+    out_dir = Path(results) / name / (kept[0] if kept else profile_name)
+    records = experiment_records(out_dir, profile.task)
+    return "\n".join(_table_lines(name, kept[0] if kept else profile_name, profile, records, group_cells(records),
+                                  rerun=not kept)) + "\n"
+
+
+def _table_lines(name: str, profile_name: str, profile: Profile, records: list[dict],
+                 groups: dict[tuple[str, int], list[dict]], rerun: bool = True) -> list[str]:
+    from proctor.train import TrainConfig
+
+    expected = len(cells(profile))
+    superseded_keys = {cell_key(r["cell"]) for r in records if rerun and superseded(r, TrainConfig(**r["cell"]))}
     retention = profile.task == "gauze_retrieve"  # success is 0 or 1 per episode there: is the skill kept?
     lines = [f"# {name} ({profile_name}): {len(records)} of {expected} cells finished", "",
              f"Task {profile.task}, {profile.steps} env steps, evaluation every {profile.eval_every} steps "
@@ -361,7 +369,29 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     lines += superseded_lines(superseded_keys, f"proctor experiment {name} --profile {profile_name}")
     if profile_name == "effort":
         lines += [""] + effort_table(profile, groups)
-    (out_dir / "table.md").write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
+    """CSV, markdown table and plots of the finished cells of an experiment."""
+    from common import plots
+
+    profile = PROFILES[(name, profile_name)]
+    out_dir = Path(results) / name / profile_name
+    (out_dir / "cells").mkdir(parents=True, exist_ok=True)
+    records = experiment_records(out_dir, profile.task)
+    expected = len(cells(profile))
+    rows = [r["summary"] for r in records]
+    if rows:
+        with (out_dir / "cells.csv").open("w", newline="") as f:
+            fields = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return",
+                      "best_success_rate", "camera_losses_after_half", "train_camera_losses", "interventions",
+                      "demo_steps", "steps_to_threshold", "env_steps_per_s"]
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+    groups = group_cells(records)
+    (out_dir / "table.md").write_text("\n".join(_table_lines(name, profile_name, profile, records, groups)) + "\n")
     if records and profile.task == "active_track":
         curves = {m: [r["rows"] for (mm, _), recs in groups.items() if mm == m for r in recs] for m in METHODS}
         plots.plot_curves_by_method(curves, out_dir / "learning_curves.png", f"ActiveTrack ({profile_name})")

@@ -166,13 +166,19 @@ def adopt_train_cells(source: str, results: str, seeds, methods, steps: int = ST
     return adopt_cells(targets, Path(source))
 
 
-def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
-    """The table (final return mean ± std per method and topology, seeds, human steps) and the plot."""
-    out_dir = experiment_dir(results, gail_form)
+def load_groups(out_dir: Path) -> tuple[list[dict], dict[tuple[str, str], list[dict]]]:
+    """The finished records under `out_dir/cells/`, and them by (method, topology)."""
     records = [json.loads(p.read_text()) for p in sorted((out_dir / "cells").glob("*.json"))]
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in records:
         groups.setdefault((r["cell"]["method"], r["cell"]["topology"]), []).append(r)
+    return records, groups
+
+
+def table_text(results: str = "results", gail_form: str | None = None) -> tuple[str, dict]:
+    """`table.md`'s markdown (final return mean ± std per method and topology, seeds, human steps,
+    commits) and its figures by "method/topology"."""
+    records, groups = load_groups(experiment_dir(results, gail_form))
     lines = ["| method | topology | seeds | final return (mean ± std) | per seed | human steps | last human step | commits |",
              "|---|---|---|---|---|---|---|---|"]
     table = {}
@@ -193,7 +199,15 @@ def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
                          f"{np.mean(finals):.1f} ± {np.std(finals):.1f} | {', '.join(f'{f:.1f}' for f in finals)} | "
                          f"{', '.join(str(h) for h in human)} | {', '.join(str(x) for x in last)} | {', '.join(commits)}{f' ({stale} superseded)' if stale else ''} |")
     lines += superseded_lines(superseded_keys, "proctor experiment up-vs-train")
-    (out_dir / "table.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n", table
+
+
+def aggregate(results: str = "results", gail_form: str | None = None) -> dict:
+    """The table (final return mean ± std per method and topology, seeds, human steps) and the plot."""
+    out_dir = experiment_dir(results, gail_form)
+    records, groups = load_groups(out_dir)
+    text, table = table_text(results, gail_form)
+    (out_dir / "table.md").write_text(text)
     if records:
         from common import plots
 
