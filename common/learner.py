@@ -26,10 +26,14 @@ One gradient step (`update`) does, in this order:
   4. Polyak averaging of the target critics with rate τ.
 All batches are drawn uniformly with replacement. IA-SAC's BC batch is a separate R_E batch.
 
-The ablation knobs of issue 11 (LearnerConfig: disc_every_env_steps, disc_action_clip,
-human_action_clip, disc_input_noise, disc_grad_penalty, disc_label_smoothing, fixed_alpha,
-log_alpha_min/max, human_share, gail_states) all default to the form above: with their defaults an
-update is bit-identical to the code before they existed (tests/common/test_learner_variants.py).
+That is GAIL-SAC as the paper writes it (`gail_form="paper"`). The default form, `share_q_clip`,
+changes two things (common/tasks.py GAIL_FORMS, docs/method.md): half of each critic/actor batch is
+drawn from R_E and half from R_A (`human_share` 0.5, `_sac_batch`), and y is clipped at 100
+(`q_target_max`). The knobs of the GAIL-SAC study (results/ablations/; LearnerConfig:
+disc_every_env_steps, disc_action_clip, human_action_clip, disc_input_noise, disc_grad_penalty,
+disc_label_smoothing, fixed_alpha, log_alpha_min/max, backup_entropy, q_target_max,
+critic_layer_norm, gail_action, gail_states, human_share) leave the update as above when they are at
+their defaults (tests/common/test_learner_variants.py).
 
 The gradients are not taken by autograd: `common.nets.StackRunner` runs each network's forward and
 backward as explicit matmuls into persistent buffers, and the few non-MLP derivatives (squashed

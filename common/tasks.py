@@ -6,7 +6,7 @@ intervention trigger and scripted operator. `task_spec(name)` accepts every spel
 (`active_track`, `ActiveTrack`, `activetrack`, `proctor/ActiveTrack-v0`, dashes for underscores) and
 raises a ValueError naming the known tasks otherwise. `METHODS` are the learning methods.
 
-The protocol numbers are the paper's (Section V-VI; ../shared/DESIGN.md "Experiments"):
+The protocol numbers are the paper's (Ou & Tavakoli, ISMR 2023, Sections V-VI):
 ActiveTrack 10,000 steps, 500 intervention steps, evaluation every 100 steps over 5 episodes of
 200 steps; GauzeRetrieve 40,000 steps, budgets 1,000 / 1,500 / 2,000 plus about 200 steps of initial
 full demonstration, evaluation every 1,000 steps over 100 episodes.
@@ -30,14 +30,14 @@ GAIL_FORMS: dict[str, dict] = {
     "human_share": {"human_share": 0.5},  # half of each SAC batch from R_E (RLPD's symmetric sampling)
     "entropy_target": {"target_entropy": -6.0},  # an entropy target of −6 (twice −act_dim): α's run-away slowed
     "share_entropy_target": {"human_share": 0.5, "target_entropy": -6.0},  # both
-    # the default with the critic's target without −α log π (a Q of the reward alone)
+    # the share with the critic's target without −α log π (a Q of the reward alone)
     "share_no_backup": {"human_share": 0.5, "backup_entropy": False},
-    "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the default with RLPD's critic norm
-    # the default with the critic's TD target clipped to the largest return either task pays (100)
+    "share_layer_norm": {"human_share": 0.5, "critic_layer_norm": True},  # the share with RLPD's critic norm
+    # the default: the share with the critic's TD target clipped to the largest return either task pays (100)
     "share_q_clip": {"human_share": 0.5, "q_target_max": 100.0},
-    # the default with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
-    # the default with the GAIL term on the mean action tanh(μ(s)), as IA-SAC's BC term: σ left to α
+    # the share with the GAIL term on the mean action tanh(μ(s)), as IA-SAC's BC term: σ left to α
     "share_mean_action": {"human_share": 0.5, "gail_action": "mean"},
+    # the share with a smooth D (label smoothing 0.1, gradient penalty 10): −log D stays bounded
     "share_d_regularised": {"human_share": 0.5, "disc_label_smoothing": 0.1, "disc_grad_penalty": 10.0},
 }
 

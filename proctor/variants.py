@@ -1,4 +1,4 @@
-"""The GAIL-SAC study's variants and protocols (issue 11): what a cell of `proctor experiment ablations` runs.
+"""The GAIL-SAC study's variants and protocols: what a cell of `proctor experiment ablations` runs.
 
 Data and the `TrainConfig` of a cell only (no running, no aggregation: proctor/ablations.py), so that
 other experiments can tell whether one of their cells is the same run as an ablation cell

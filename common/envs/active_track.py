@@ -1,6 +1,7 @@
 """`proctor/ActiveTrack-v0`: the ECM keeps a moving red cube centred in its camera image.
 
-Faithful to SurRoL's ActiveTrack (see ../shared/notes/surrol.md, section 1), with these choices:
+Faithful to SurRoL's ActiveTrack (med-air/SurRoL a903fa6: `surrol/tasks/ecm_active_track.py`, `ecm_env.py`,
+`surrol/robots/ecm.py`), with these choices:
 
 - The camera model is SurRoL's (eye at the ECM end frame, looking along its z axis, image up = its
   x axis, 60° vertical field of view, square image). The cube's image position is the area centroid

@@ -3,11 +3,11 @@
 Ou & Tavakoli (ISMR 2023) section V.A.2: the PSM moves in a 2-D plane with its end-effector
 orientation locked, starts at a random position, acts with (move in the plane, open/close the jaw)
 and gets a sparse reward of 100 when the gauze is lifted above a height. SurRoL's GauzeRetrieve
-(../shared/notes/surrol.md, section 2; med-air/SurRoL a903fa6 `surrol/tasks/gauze_retrieve.py`,
+(med-air/SurRoL a903fa6 `surrol/tasks/gauze_retrieve.py`,
 `psm_env.py`) supplies the rest: the gauze (rigid box, mass 0.05, friction 1.0), the jaw (40° open,
 boxes 1.4 x 10.2 x 1.8 mm), 1 cm of tool motion per step at |a| = 1, the grasp rule (fixed
-constraint once both jaws touch and the gauze is lifted 2.5 mm), 50-step episodes and, since issue
-11, its difficulty:
+constraint once both jaws touch and the gauze is lifted 2.5 mm), 50-step episodes and its difficulty
+(results/gauze-retrieve-difficulty/):
 
 - **workspace**: SurRoL's `WORKSPACE_LIMITS1` with the margins of its commanded-position clip, in the
   tool's plane: tip x in [-5.4, 5.4] cm, z up to 8.25 cm above the tray (SurRoL: x 0.50..0.60 m

@@ -23,8 +23,8 @@ joystick or a keyboard plug in the same way:
     lease, a lease taken again after the actor held although the operator stayed engaged, any
     re-grant after a preemption or loss). A person's device must require a *fresh* engagement:
     the deadman pressed anew (a button held through the grant must be released first), space
-    again, the presence pedal released and pressed (docs: notes/teleop.md section 7, "3 -> 2 must
-    not re-enable").
+    again, the presence pedal released and pressed (as an IEC 60204-1 three-position enabling device:
+    going from position 3 back to 2 must not re-enable).
 - `engaged` (a property, person's devices only: keyboard, joystick, MTM): whether the operator is
   engaged and asking to drive *now*: joystick deadman held, MTM presence, keyboard engaged with
   space and a motion key held. A station with such a device asks for a lease only while it is

@@ -1,7 +1,8 @@
 """What the human input devices (joystick, keyboard) share: task names, the latched jaw, action guards.
 
 Both devices are built the same way: a transport-free *mapper* turns raw input (js_event bytes, key
-presses) into actions with the deadman semantics of notes/teleop.md sections 6.4 and 7, and a
+presses) into actions with deadman semantics (motion only while the operator is engaged, one
+no-motion command on release as ros2/teleop_twist_joy sends, a fresh engagement after any loss), and a
 `HumanDevice` wraps it as a station `Device` (services/teleop/devices.py), adding what needs the
 actor's state:
 

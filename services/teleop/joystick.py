@@ -2,18 +2,18 @@
 
     proctor attach --actor a1 --device joystick [--js-path /dev/input/js0] [--js-config map.json]
 
-Input (notes/teleop.md section 6.1): 8-byte little-endian records `<IhBB` = (time ms, value, type,
+Input (the Linux joystick API, `Documentation/input/joydev/joystick-api.rst`): 8-byte little-endian records `<IhBB` = (time ms, value, type,
 number); `type` is JS_EVENT_BUTTON 0x01 or JS_EVENT_AXIS 0x02, ORed with JS_EVENT_INIT 0x80 for the
 synthetic events giving the current state on open (and again after a queue overflow). Axis values
 are -32767..32767 (right/down positive), buttons 1 = pressed.
 
 Mapping (`JoystickConfig`, a dataclass or JSON): each `AxisMap` adds `sign * scale * axis` to one
-action component, the axis normalised with a deadzone `dz` (default 0.05) as ROS joy does
-(teleop.md 8): `n = sign(v) * max(0, |v| - dz*32767) / ((1 - dz) * 32767)`, so it leaves zero
+action component, the axis normalised with a deadzone `dz` (default 0.05) as ROS joy and
+joy_linux do: `n = sign(v) * max(0, |v| - dz*32767) / ((1 - dz) * 32767)`, so it leaves zero
 smoothly and still reaches +-1. A `ButtonMap` adds `value` while its button is held; `base` is
 added first; the sum is clipped to [-1, 1].
 
-Safety (teleop.md 6.4, 7):
+Safety:
 - **deadman**: nothing moves unless the enable button (default RB) is held; a press counts only as
   a real event, never from JS_EVENT_INIT (a button held when the device opens is not operator input);
 - **a new lease**: the press that made the station ask for it carries over (the pad drives from the

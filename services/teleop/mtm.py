@@ -3,7 +3,8 @@
     proctor attach --actor ID --device mtm [--mtm-arm MTMR] [--mtm-layout bridge|rmw] [--mtm-scale 0.2]
                    [--mtm-frame display|base] [--mtm-router EP] [--mtm-namespace NS] [--mtm-domain 0]
 
-Inputs (ROS 2 types; docs: ../shared/notes/teleop.md sections 1, 2 and 5)
+Inputs (ROS 2 types; the dVRK's CRTK topics: jhu-dvrk/dvrk-readthedocs `docs/pages/development/api/arms.rst`
+and `console.rst`, message types from jhu-cisst/cisst-ros `cisst_ros_crtk`)
 
 | role     | topic (configurable)          | type                          | used                      |
 |----------|-------------------------------|-------------------------------|---------------------------|

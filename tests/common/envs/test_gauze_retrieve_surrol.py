@@ -1,8 +1,8 @@
-"""proctor/GauzeRetrieve-v0 against SurRoL's GauzeRetrieve (issue 11 item 3): the workspace, the
+"""proctor/GauzeRetrieve-v0 against SurRoL's GauzeRetrieve: the workspace, the
 remote centre, the gauze randomisation, the start region and the 4.5 cm lift that decides success.
 
-SurRoL's numbers are written out here from med-air/SurRoL a903fa6 (psm_env.py, gauze_retrieve.py;
-../shared/notes/surrol.md section 2), not read from the env, so a changed constant fails a test.
+SurRoL's numbers are written out here from med-air/SurRoL a903fa6 (psm_env.py, gauze_retrieve.py),
+not read from the env, so a changed constant fails a test.
 """
 import numpy as np
 import pytest

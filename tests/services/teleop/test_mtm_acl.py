@@ -1,4 +1,4 @@
-"""Issue 8's "done when": a non-station user publishing MTM presence and motion moves nothing.
+"""The MTM keys' access control: a non-station user publishing MTM presence and motion moves nothing.
 
 A secure router (the generated deny-by-default ACL), the real supervisor, a real actor and a real
 MTM station (`Station` with device mtm, logged in as `station`). First an intruder logged in as
