@@ -3,7 +3,8 @@
 All poses are 4x4 homogeneous matrices. Cartesian positions of an arm are expressed in its
 remote-centre-of-motion (RCM) frame, the base frame of the DH chain, as the dVRK and SurRoL do.
 Numbers: jhu-dvrk/sawIntuitiveResearchKit `share/kinematic/ECM.json`, `PSM.json`,
-`share/tool/LARGE_NEEDLE_DRIVER_400006.json` (commit 9e535e6), as SurRoL's `robots/ecm.py` and `psm.py` model them.
+`share/tool/LARGE_NEEDLE_DRIVER_400006.json` (commit 9e535e6), as SurRoL's `robots/ecm.py` and
+`psm.py` model them.
 """
 from __future__ import annotations
 

@@ -2,8 +2,8 @@
 
     proctor attach --actor a1 --device joystick [--js-path /dev/input/js0] [--js-config map.json]
 
-Input (the Linux joystick API, `Documentation/input/joydev/joystick-api.rst`): 8-byte little-endian records `<IhBB` = (time ms, value, type,
-number); `type` is JS_EVENT_BUTTON 0x01 or JS_EVENT_AXIS 0x02, ORed with JS_EVENT_INIT 0x80 for the
+Input (the Linux joystick API, `Documentation/input/joydev/joystick-api.rst`): 8-byte little-endian
+records `<IhBB` = (time ms, value, type, number); `type` is JS_EVENT_BUTTON 0x01 or JS_EVENT_AXIS 0x02, ORed with JS_EVENT_INIT 0x80 for the
 synthetic events giving the current state on open (and again after a queue overflow). Axis values
 are -32767..32767 (right/down positive), buttons 1 = pressed.
 
