@@ -11,6 +11,7 @@ import hashlib
 import io
 import math
 import pickle
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -77,12 +78,14 @@ _OLD_RUN = textwrap.dedent("""
 def before_knobs(tmp_path_factory) -> dict[str, str]:
     """{method: digest} of 40 updates by the code of BEFORE_KNOBS_COMMIT, computed now on this machine."""
     tree = tmp_path_factory.mktemp("before_knobs")
-    try:
-        archive = subprocess.run(["git", "-C", str(REPO), "archive", BEFORE_KNOBS_COMMIT, "common"],
-                                 capture_output=True, check=True, timeout=60).stdout
-    except (OSError, subprocess.CalledProcessError) as e:
-        pytest.skip(f"needs git (Debian package git) and a clone with commit {BEFORE_KNOBS_COMMIT} "
-                    f"(a full clone, or `git fetch --unshallow`): {e}")
+    if shutil.which("git") is None:
+        pytest.skip("needs git (Debian package git)")
+    got = subprocess.run(["git", "-C", str(REPO), "archive", BEFORE_KNOBS_COMMIT, "common"],
+                         capture_output=True, timeout=60)
+    if got.returncode != 0:  # not a clone, or a shallow one
+        pytest.skip(f"needs this clone's history back to commit {BEFORE_KNOBS_COMMIT} (a full clone, or "
+                    f"`git fetch --unshallow`): {got.stderr.decode(errors='replace').strip()}")
+    archive = got.stdout
     subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True, timeout=60)
     kw = {k: v for k, v in SMALL.items() if k != "gail_form"}
     args = tree / "args.pkl"

@@ -38,7 +38,7 @@ pytestmark = pytest.mark.timeout(600)
 if not (CHROMEDRIVER and CHROMIUM):
     if os.environ.get("CI"):
         raise RuntimeError("the dashboard's browser tests need chromium and chromium-driver (.ci/run installs them)")
-    pytest.skip("no chromium / chromedriver (apt-get install chromium chromium-driver)", allow_module_level=True)
+    pytest.skip("needs chromium and chromedriver (Debian packages chromium, chromium-driver)", allow_module_level=True)
 
 webdriver = pytest.importorskip("selenium.webdriver")
 from selenium.common.exceptions import TimeoutException  # noqa: E402

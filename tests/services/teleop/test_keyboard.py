@@ -182,7 +182,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux not installed")
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux (Debian package tmux)")
 def test_keyboard_device_in_a_real_terminal(tmp_path):
     out, script = tmp_path / "out.txt", tmp_path / "kb.py"
     script.write_text(SCRIPT.format(repo=str(REPO), out=str(out)))
