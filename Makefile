@@ -1,10 +1,11 @@
-# Proctor: `make demo` runs the main job, `make test` runs the tests. Both create .venv first.
+# Proctor: `make demo` runs the main job, `make test` the fast tests (a few minutes), `make test-all`
+# every test (the slow ones too: process kills, chaos, containers, long runs). All create .venv first.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test test-all bench venv clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -19,6 +20,9 @@ demo: $(STAMP)
 	$(BIN)/proctor up --actors 2 --steps 3000
 
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
