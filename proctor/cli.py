@@ -210,6 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     ablations_arguments(exp)  # --variants, --tasks, --seeds (ablations only)
     exp.set_defaults(func=cmd_experiment)
 
+    res = sub.add_parser("results", help="rebuild every table under results/ from the records; --check: fail with "
+                                         "a diff where a committed table differs (proctor/results.py)")
+    from proctor.results import add_arguments as results_arguments, main as results_main
+
+    results_arguments(res)
+    res.set_defaults(func=results_main)
+
     secure = sub.add_parser("secure", help="credentials and access control for a deployment's router")
     secure_sub = secure.add_subparsers(dest="secure", required=True)
     init = secure_sub.add_parser("init", help="fresh passwords per user, credentials.txt and router-secure.json5")
