@@ -62,6 +62,12 @@ def commits(records: list[dict]) -> str:
     return ", ".join(found)
 
 
+def span(values, digits: int = 0) -> str:
+    """'3,000' when every value is the same, else 'min–max'."""
+    lo, hi = min(values), max(values)
+    return n(lo, digits) if lo == hi else f"{n(lo, digits)}–{n(hi, digits)}"
+
+
 def arrow(values, digits: int = 2) -> str:
     return " → ".join(n(float(x), digits) for x in values)
 
@@ -242,7 +248,7 @@ def active_track_claims(results: Path) -> str:
         ("Methods with a human beat SAC, with much faster learning",
          "return ≥ 160 first at " + "; ".join(f"{NAMES[m]} {fmt_to160(m)}" for m in METHODS)
          + ". Last-10 means " + ", ".join(f"{NAMES[m]} {ms(f[m]['last10'])}" for m in METHODS),
-         f"GAIL-SAC {fmt_to160('paper')}; last-10 {ms(p['last10'])}"),
+         f"GAIL-SAC {fmt_to160('paper')}"),
         ("GAIL-SAC converges fastest",
          ", ".join(f"{NAMES[m]} {n(np.nanmean(f[m]['to160']))} ± {n(np.nanstd(f[m]['to160']))}"
                    for m in sorted(METHODS, key=lambda m: np.nanmean(f[m]["to160"]))) + " steps to 160", None),
@@ -499,6 +505,26 @@ def ablation_counts(results: Path) -> dict:
             "known": len(VARIANTS), "commits": commits(cells)}
 
 
+STUDY_ROWS = ("share_q_clip", "human_share", "share_mean_action", "paper", "ia_sac")
+
+
+def study_figures(results: Path) -> str:
+    """The study's figures results/README.md quotes: a few rows of ablations/README.md's tables."""
+    from proctor.ablations import fmt, group_figures, load_cells
+
+    records = load_cells(results / "ablations")
+    g = group_figures(records)
+    lines = ["| variant | ActiveTrack final return | camera losses after half (per run) | GauzeRetrieve mean success after "
+             "half (per seed) | commits |", "|---|---|---|---|---|"]
+    for v in STUDY_ROWS:
+        at, gr = g[(v, "active_track")], g[(v, "gauze_retrieve")]
+        recs = [r for r in records if r["cell"]["variant"] == v]
+        lines.append(f"| {v} | {fmt(at['final_return'])} | {fmt(at['camera_losses_after_half'])} | "
+                     f"{fmt(gr['success_after_half'], 2)} ({', '.join(n(x, 2) for x in gr['success_after_half'])}) | "
+                     f"{commits(recs)} |")
+    return "\n".join(lines)
+
+
 def chaos_figures(results: Path) -> dict:
     return load(results / "chaos" / "active_track-s1-kills20.json")
 
@@ -564,6 +590,7 @@ def beyond(results: Path) -> str:
               for b in sorted(b for mm, b in at if mm == m)]
         at_lines.append(f"{NAMES[m]} on {min(ok)}–{max(ok)} of 3 seeds")
     at_human = [r["summary"]["interventions"] + r["summary"]["demo_steps"] for recs in at.values() for r in recs]
+    at_means = [np.mean([r["summary"]["interventions"] + r["summary"]["demo_steps"] for r in recs]) for recs in at.values()]
     lines = [
         f"- `up-vs-train/`: default GAIL-SAC (`share_q_clip`), {len(t['seeds'])} seeds: final return "
         f"{ms(t['final'])} in `train`, {ms(u['final'])} in `up` (two-sided Mann–Whitney on the stored finals: "
@@ -575,7 +602,8 @@ def beyond(results: Path) -> str:
         f"{a['full']} of them with 3 seeds on both tasks ({a['cells']} cells; commits {a['commits']}).",
         f"- `active-track/effort/` ({sum(len(v) for v in at.values())} cells): no camera loss after {n(EFFORT_AFTER)} steps "
         f"on every seed at no budget from {n(min(b for _, b in at))} to {n(max(b for _, b in at))}: per budget, "
-        + ", ".join(at_lines) + f"; the runs used {n(min(at_human))}–{n(max(at_human))} human steps.",
+        + ", ".join(at_lines) + f"; the runs used {n(min(at_human))}–{n(max(at_human))} human steps (per-budget means "
+        f"{n(min(at_means))}–{n(max(at_means))}).",
         f"- `gauze-retrieve/effort/` ({sum(len(v['seeds']) for v in e.values())} of 36 cells): mean success after half "
         "(per seed) and mean steps to success ≥ 0.9, per budget:",
         "",
@@ -632,7 +660,7 @@ def summary(results: Path) -> str:
         f"best success of {per_seed(sac_best, 2, ', ')} in 40,000 steps (seeds 0–2). {ones} of {human_cells} "
         f"human-guided cells reach 1.00. Steps to success ≥ 0.9 (mean over seeds, at 1,000 / 1,500 / 2,000): "
         + "; ".join(f"{NAMES[m]} {' / '.join(n(x) for x in to09[m])}" for m in ("gail_sac", "ia_sac", "hi_sac"))
-        + f" (GAIL-SAC {n(min(gail_all))}–{n(max(gail_all))} on every seed). Mean success after half: "
+        + f" (GAIL-SAC: {span(gail_all)} on every seed). Mean success after half: "
         + "; ".join(f"{NAMES[m]} {arrow([np.mean(gr[(m, b)]['kept']) for b in GR_BUDGETS])}" for m in HUMAN) + ".",
         f"- **Chaos** (`chaos/`): {c['kills']} SIGKILLs, {c['freezes']} freezes and {c['router_restarts']} router "
         f"restarts in one run: {c['lost']} transitions lost, {c['duplicates']} duplicated, {c['human_lost']} human "
@@ -662,6 +690,26 @@ def sac_difficulty_table(results: Path) -> str:
     for s in steps:
         lines.append(f"| {s} | " + " | ".join(f"{c[s]:.2f}" if s in c else "" for c in curves.values()) + " |")
     lines.append("| best | " + " | ".join(f"{max(c.values()):.2f}" for c in curves.values()) + " |")
+    head = ["# SAC alone on GauzeRetrieve: evaluation success rate (100 episodes every 1,000 steps)", "",
+            "Generated by `proctor results`. before: `results/gauze-retrieve/before-one-loop` (the task before it was "
+            "made SurRoL-sized); now: this task, `proctor train --task gauze_retrieve --method sac --steps 40000 --seed S` "
+            "(`sac-s*.metrics.jsonl`).", ""]
+    return "\n".join(head + lines) + "\n"
+
+
+def sac_difficulty_summary(results: Path) -> str:
+    """SAC's best / final success and first success per seed: the old task's grid, this task's grid."""
+    old = [load(results / "gauze-retrieve" / "before-one-loop" / "cells" / f"sac-b0-s{s}.json") for s in SEEDS]
+    new = grid(results, "gauze-retrieve").get(("sac", 0), [])
+    lines = ["| | seeds | best success | final success | first evaluation with success | commits |", "|---|---|---|---|---|---|"]
+    for label, recs in (("SAC, the task before (`gauze-retrieve/before-one-loop/`)", old),
+                        ("SAC, this task (`gauze-retrieve/full/`)", new)):
+        best = [r["summary"]["best_success_rate"] for r in recs]
+        final = [r["rows"][-1]["success_rate"] for r in recs]
+        first = [first_at(r["rows"], "success_rate", 0.01) for r in recs]
+        lines.append(f"| {label} | {len(recs)} | {per_seed(best, 2)} ({ms(best, 2)}) | {per_seed(final, 2)} | "
+                     f"{' / '.join('none' if math.isnan(x) else n(x) for x in first)} | {commits(recs)} |")
+    lines.append("| paper (Ou & Tavakoli) | | 0 within 40,000 steps | | | |")
     return "\n".join(lines)
 
 
@@ -711,11 +759,12 @@ def outputs(results: Path) -> list[Output]:
     out += [
         Output("summary.md", summary),
         Output("README.md", {"claims-active-track": active_track_claims, "claims-gauze-retrieve": gauze_claims,
-                             "beyond": beyond}),
+                             "study": study_figures, "beyond": beyond}),
         Output("up-vs-train/README.md", {"topologies": up_vs_train_topologies, "default-form": up_vs_train_default,
                                          "default-before": up_vs_train_before}),
         Output("chaos/README.md", {"chaos": chaos_table}),
-        Output("gauze-retrieve-difficulty/README.md", {"sac": sac_difficulty_table}),
+        Output("gauze-retrieve-difficulty/sac_table.md", sac_difficulty_table),
+        Output("gauze-retrieve-difficulty/README.md", {"sac": sac_difficulty_summary}),
     ]
     return out
 
@@ -765,6 +814,14 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     """Entry point of `proctor results` (proctor/cli.py)."""
     results = Path(args.results)
+    try:
+        return _run(results, args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"[results] {exc}")
+        return 2
+
+
+def _run(results: Path, args) -> int:
     if args.check:
         diffs = check(results)
         for d in diffs:
