@@ -22,6 +22,18 @@ Afterwards it counts, for each run, from the services' own durable files:
 - `lost` = produced - (in replay - duplicates), `human_lost` likewise for human transitions;
 - `human_steps`, `budget`, `final_return` from `<run-dir>/summary.json`, and `proctor up`'s exit code.
 
+On several hosts (`--hosts N`, N > 1; proctor/mesh.py, needs root, iproute2 and nftables) the runs
+are `proctor up` on a mesh of network namespaces: the learner, supervisor and evaluator with the
+central router on host 0, actors dealt over hosts 1..N-1, each behind its own router, linked to the
+central one through a relay delaying `--delay-ms` each way and `--loss-percent` of the packets
+dropped on its link. `--partition S` cuts actor host 1 off for S seconds (an nftables drop rule,
+removed to heal) once a station on the central host (`proctor.mesh.PartitionStation`) drives an
+actor behind the cut; the report's `station` says whether the actor held within its deadline and
+whether any command of the cut lease moved it after the heal. The report's `mesh` holds the
+transport bench (services/bench.py's ingest, weight broadcast, takeover) across the mesh and on its
+central host alone (`--no-mesh-bench` to skip it). Kills, freezes and router restarts default to
+none on a mesh.
+
 It prints the chaos run's figures with the undisturbed run's under `undisturbed` and the ratio of
 the final returns (`--json`: one JSON object).
 """
@@ -49,6 +61,14 @@ WARMUP_SHARE = 0.05
 SCHEDULE_SHARE = 0.6
 #: seconds between two reads of the actors' progress counters
 PROGRESS_POLL_S = 0.5
+#: a partition is due once the actors have produced this share of the run's steps (and its station drives)
+PARTITION_SHARE = 0.15
+#: the partition goes ahead without its station once the run is this far
+PARTITION_LATEST_SHARE = 0.5
+#: the actor host that a partition cuts off (it holds actor-0, the station's actor)
+PARTITION_HOST = 1
+#: the faults' default counts on one host (on a mesh: none)
+DEFAULT_FAULTS = {"kills": 20, "freezes": 4, "router_restarts": 2}
 
 
 @dataclass
@@ -65,12 +85,24 @@ class ChaosConfig:
     """the runs' seed and the fault schedule's"""
     actors: int = 2
     """actor processes"""
-    kills: int = 20
-    """SIGKILLs of random services (learner, supervisor, evaluator, actors)"""
-    freezes: int = 4
-    """SIGSTOP/SIGCONT of random services for 0.5 to 3 s"""
-    router_restarts: int = 2
-    """SIGKILLs of the router (proctor up restarts it on the same endpoint)"""
+    kills: int | None = None
+    """SIGKILLs of random services (learner, supervisor, evaluator, actors; none: 20, on a mesh 0)"""
+    freezes: int | None = None
+    """SIGSTOP/SIGCONT of random services for 0.5 to 3 s (none: 4, on a mesh 0)"""
+    router_restarts: int | None = None
+    """SIGKILLs of the router (proctor up restarts it on the same endpoint; none: 2, on a mesh 0)"""
+    hosts: int = 1
+    """1: proctor up on this machine; N > 1: a mesh of N network namespaces (proctor/mesh.py)"""
+    partition: float = 0.0
+    """on a mesh, seconds during which actor host 1 is cut off (0: no partition)"""
+    delay_ms: float = 20.0
+    """on a mesh, the relay's delay between each host router and the central router, each way"""
+    loss_percent: float = 1.0
+    """on a mesh, the share of packets dropped on each link, each way (whole percent)"""
+    deadline: float | None = None
+    """on a mesh, the actors' hold deadline in seconds (none: the actor's default)"""
+    mesh_bench: bool = True
+    """on a mesh, also run the transport bench across the mesh and on one host"""
     baseline: bool = True
     """also run undisturbed with the same seed (the reference for the final return)"""
     run_dir: str | None = None
@@ -98,8 +130,22 @@ class Fault:
     """wall seconds from the start: the earliest delivery (warm-up, or a retry after no target)"""
 
 
-def up_command(cfg: ChaosConfig, run_dir: Path) -> list[str]:
-    argv = [sys.executable, "-m", "proctor.cli", "up", "--actors", str(cfg.actors), "--without", "station",
+def fault_counts(cfg: ChaosConfig) -> dict:
+    """kills, freezes and router restarts of the schedule (a None count: its default, none on a mesh)."""
+    return {k: (getattr(cfg, k) if getattr(cfg, k) is not None else (v if cfg.hosts <= 1 else 0))
+            for k, v in DEFAULT_FAULTS.items()}
+
+
+def up_command(cfg: ChaosConfig, run_dir: Path, mesh_tag: str | None = None) -> list[str]:
+    """`proctor up` of the run (on a mesh: `python -m proctor.mesh up` on the mesh `mesh_tag`)."""
+    if mesh_tag is not None:
+        argv = [sys.executable, "-m", "proctor.mesh", "up", "--tag", mesh_tag, "--hosts", str(cfg.hosts),
+                "--delay", str(cfg.delay_ms / 1e3)]
+    else:
+        argv = [sys.executable, "-m", "proctor.cli", "up"]
+        if cfg.deadline is not None:
+            argv += ["--actor-arg=--deadline", f"--actor-arg={cfg.deadline}"]
+    argv += ["--actors", str(cfg.actors), "--without", "station",
             "--task", cfg.task, "--method", cfg.method, "--seed", str(cfg.seed), "--steps", str(cfg.steps),
             "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml"), "--max-restarts", str(cfg.max_restarts)]
     return argv + (["--insecure"] if cfg.insecure else [])
@@ -107,13 +153,19 @@ def up_command(cfg: ChaosConfig, run_dir: Path) -> list[str]:
 
 def plan_faults(cfg: ChaosConfig, rng: random.Random) -> list[Fault]:
     """The fault schedule: kinds shuffled, evenly spaced in env steps over the scheduled share of the run."""
-    kinds = ["kill"] * cfg.kills + ["freeze"] * cfg.freezes + ["router"] * cfg.router_restarts
+    n = fault_counts(cfg)
+    kinds = ["kill"] * n["kills"] + ["freeze"] * n["freezes"] + ["router"] * n["router_restarts"]
     rng.shuffle(kinds)
-    if not kinds:
-        return []
-    first, gap = WARMUP_SHARE * cfg.steps, (SCHEDULE_SHARE - WARMUP_SHARE) * cfg.steps / len(kinds)
-    return [Fault(at_step=int(first + i * gap + rng.uniform(0, gap / 2)), kind=k, target="", not_before=WARMUP_S)
-            for i, k in enumerate(kinds)]
+    faults = []
+    if kinds:
+        first, gap = WARMUP_SHARE * cfg.steps, (SCHEDULE_SHARE - WARMUP_SHARE) * cfg.steps / len(kinds)
+        faults = [Fault(at_step=int(first + i * gap + rng.uniform(0, gap / 2)), kind=k, target="", not_before=WARMUP_S)
+                  for i, k in enumerate(kinds)]
+    if cfg.hosts > 1 and cfg.partition > 0:
+        faults.append(Fault(at_step=int(PARTITION_SHARE * cfg.steps), kind="partition", target=f"host-{PARTITION_HOST}",
+                            duration=cfg.partition, not_before=WARMUP_S))
+        faults.sort(key=lambda f: f.at_step)
+    return faults
 
 
 def steps_produced(run_dir: Path) -> int:
@@ -165,21 +217,107 @@ def inject(fault: Fault, pid: int, rng: random.Random, log) -> None:
         + (f": {fault.detail}" if fault.detail else ""))
 
 
-def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: random.Random, log) -> tuple[int, float]:
-    """Start `proctor up`, deliver `faults` on their schedule; returns (exit code, wall seconds)."""
+class PartitionProbe:
+    """The partition run's station (proctor.mesh.PartitionStation) as a process on the central host,
+    started once the run's secrets exist; `control` tells it when the cut and the heal happened."""
+
+    def __init__(self, mesh, run_dir: Path, actor: str = "actor-0"):
+        self.mesh, self.run_dir, self.actor = mesh, run_dir, actor
+        self.out, self.control = run_dir / "station.json", run_dir / "partition.json"
+        self.proc: subprocess.Popen | None = None
+        self._log = None
+
+    def start_when_ready(self, insecure: bool) -> None:
+        secrets = self.run_dir / "secrets"
+        if self.proc is not None or not (insecure or (secrets / "station.password").exists()):
+            return
+        from proctor.mesh import local_endpoint
+
+        env = {**os.environ, "PROCTOR_ROUTER": local_endpoint(not insecure, True), "PYTHONUNBUFFERED": "1",
+               "PROCTOR_ZENOH_CONNECT_TIMEOUT_MS": "-1"}
+        if not insecure:
+            env.update(PROCTOR_ZENOH_USER="station", PROCTOR_ZENOH_PASSWORD_FILE=str(secrets / "station.password"),
+                       PROCTOR_ZENOH_TLS_CA=str(secrets / "ca.pem"))
+        self._log = (self.run_dir / "logs" / "partition-station.log").open("w")
+        argv = [sys.executable, "-m", "proctor.mesh", "probe", "--actor", self.actor, "--out", str(self.out),
+                "--control", str(self.control)]
+        self.proc = subprocess.Popen(self.mesh.exec_argv(0, argv), cwd=ROOT, env=env, stdout=self._log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+
+    def driving(self) -> bool:
+        try:
+            return json.loads(self.out.read_text()).get("phase") not in (None, "starting", "takeover")
+        except (OSError, ValueError):
+            return False
+
+    def mark(self, **fields) -> None:
+        control = json.loads(self.control.read_text()) if self.control.exists() else {}
+        control.update(fields)
+        tmp = self.control.with_name(self.control.name + ".tmp")
+        tmp.write_text(json.dumps(control) + "\n")
+        os.replace(tmp, self.control)
+
+    def finish(self, timeout: float) -> dict:
+        """Wait up to `timeout` s for the station to finish; its report (with its exit code)."""
+        if self.proc is None:
+            return {"phase": "never started"}
+        try:
+            code = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait(5)
+        self._log.close()
+        report = json.loads(self.out.read_text()) if self.out.exists() else {}
+        return {**report, "exit_code": code}
+
+
+def cut_and_heal(fault: Fault, mesh, probe: PartitionProbe | None, log) -> None:
+    """Deliver a partition: cut the host off for the fault's duration, then heal it."""
+    host = int(fault.target.split("-", 1)[1])
+    mesh.cut(host)
+    cut_at = time.time()
+    if probe is not None:
+        probe.mark(cut_at=cut_at, host=host)
+    log(f"[chaos] partition: {fault.target} cut off for {fault.duration:g} s")
+    time.sleep(fault.duration)
+    mesh.heal(host)
+    healed_at = time.time()
+    if probe is not None:
+        probe.mark(healed_at=healed_at)
+    fault.done, fault.pid = True, None
+    fault.detail = f"cut at {cut_at:.3f}, healed at {healed_at:.3f}"
+    log(f"[chaos] partition: {fault.target} healed")
+
+
+def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: random.Random, log,
+                     mesh=None) -> tuple[int, float, dict | None]:
+    """Start `proctor up` (on `mesh` if given), deliver `faults` on their schedule; returns (exit
+    code, wall seconds, the partition station's report if a partition was scheduled)."""
     run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "logs").mkdir(exist_ok=True)
     t0 = time.monotonic()
+    probe = PartitionProbe(mesh, run_dir) if mesh is not None and any(f.kind == "partition" for f in faults) else None
     with (run_dir.parent / f"{run_dir.name}.log").open("w") as out:
-        proc = subprocess.Popen(up_command(cfg, run_dir), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(up_command(cfg, run_dir, mesh.tag if mesh else None), cwd=ROOT, stdout=out,
+                                stderr=subprocess.STDOUT)
         last_kill: dict[str, float] = {}
         pending = list(faults)
         produced, polled = 0, -1e9
         while proc.poll() is None:
             now = time.monotonic() - t0
+            if probe is not None:
+                probe.start_when_ready(cfg.insecure)
             if pending and now - polled >= PROGRESS_POLL_S:
                 produced, polled = steps_produced(run_dir), now
             if pending and produced >= pending[0].at_step and now >= pending[0].not_before:
                 fault = pending[0]
+                if fault.kind == "partition":
+                    if probe is not None and not probe.driving() and produced < PARTITION_LATEST_SHARE * cfg.steps:
+                        fault.not_before = now + PROGRESS_POLL_S  # its station does not drive yet
+                        continue
+                    cut_and_heal(fault, mesh, probe, log)
+                    pending.pop(0)
+                    continue
                 pids = read_pids(run_dir)
                 target = pick_target(fault, pids, last_kill, now, rng)
                 if target is None:  # nothing eligible yet: try again shortly
@@ -197,7 +335,8 @@ def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: 
             time.sleep(0.2)
         for fault in pending:
             fault.detail = "the run ended first"
-    return proc.returncode, time.monotonic() - t0
+    station = probe.finish(timeout=10.0) if probe is not None else None
+    return proc.returncode, time.monotonic() - t0, station
 
 
 def replay_figures(run_dir: Path) -> dict:
@@ -252,6 +391,9 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
     if (run_dir / "restarts.json").exists():
         restarts = json.loads((run_dir / "restarts.json").read_text()).get("restarts", {})
     a, r = actor_figures(run_dir), replay_figures(run_dir)
+    used = None
+    if (run_dir / "supervisor" / "summary.json").exists():
+        used = json.loads((run_dir / "supervisor" / "summary.json").read_text()).get("budget", {}).get("used")
     unique, unique_human = r["transitions_in_replay"] - r["duplicates"], r["human_in_replay"] - r["human_duplicates"]
     # The actors' last batches can cross the run's end: the finished learner declines them (counted
     # `after_done`) and they stay unacknowledged. Those are beyond the run, not lost.
@@ -262,7 +404,10 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
         "lost": a["transitions_produced"] - unique - after_end, "duplicates": r["duplicates"],
         "after_end": after_end, "human_produced": a["human_produced"], "human_in_replay": r["human_in_replay"],
         "human_lost": a["human_produced"] - unique_human - human_after_end,
-        "human_steps": summary.get("human_steps"), "budget": summary.get("budget"),
+        "human_steps": summary.get("human_steps"), "budget": summary.get("budget"), "budget_used": used,
+        # exact: the supervisor's count of intervention steps is the learner's count of human steps, within budget
+        "budget_exact": (used is not None and summary.get("human_steps") == used
+                         and used <= (summary.get("budget") or 0)),
         "exit_code": code, "final_return": summary.get("final_return"), "complete": summary.get("complete"),
         "env_steps": summary.get("env_steps"), "restarts": restarts, "unacked_at_end": a["unacked"],
         "wall_s": round(wall_s, 1), "run_dir": str(run_dir),
@@ -280,14 +425,48 @@ def finished_undisturbed(cfg: ChaosConfig, base: Path) -> dict | None:
 
 
 def run_chaos(cfg: ChaosConfig, log=print) -> dict:
-    base = Path(cfg.run_dir or f"runs/chaos-{cfg.task}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    """The chaos experiment of `cfg` (module docstring); on several hosts on a mesh made here and
+    deleted at the end (MeshUnavailable, with the missing package, if it cannot be made)."""
+    if cfg.hosts <= 1:
+        return _run_chaos(cfg, None, log)
+    from proctor.mesh import Mesh, bench_mesh, mesh_figures
+
+    if cfg.partition and cfg.hosts < 2:
+        raise SystemExit("--partition needs --hosts 2 or more")
+    mesh = Mesh(f"pc{os.getpid() % 100000}", cfg.hosts, loss_percent=cfg.loss_percent)
+    with mesh:
+        log(f"[chaos] mesh {mesh.tag}: {', '.join(h.netns for h in mesh.hosts)}; {cfg.delay_ms:g} ms relay delay, "
+            f"{cfg.loss_percent:g} % loss on each link")
+        bench = None
+        base = _base_dir(cfg)
+        if cfg.mesh_bench:
+            bench = bench_mesh(mesh, cfg.delay_ms / 1e3, base / "mesh-bench", actors=cfg.actors,
+                               deadline=cfg.deadline or 0.1, log=log)
+            (base / "mesh-bench.json").write_text(json.dumps(bench, indent=2) + "\n")
+        report = _run_chaos(cfg, mesh, log)
+    if bench is not None:
+        report["mesh"] = mesh_figures(bench)
+        (base / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def _base_dir(cfg: ChaosConfig) -> Path:
+    if cfg.run_dir is None:  # fixed once, so that a mesh run's parts share it
+        cfg.run_dir = f"runs/chaos-{cfg.task}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = Path(cfg.run_dir).resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _run_chaos(cfg: ChaosConfig, mesh, log) -> dict:
+    base = _base_dir(cfg)
     rng = random.Random(cfg.seed)
     undisturbed = None
     if cfg.baseline:
         undisturbed = finished_undisturbed(cfg, base)
         if undisturbed is None:
             log(f"[chaos] undisturbed run -> {base / 'undisturbed'}")
-            code, wall = run_under_faults(cfg, base / "undisturbed", [], rng, log)
+            code, wall, _ = run_under_faults(cfg, base / "undisturbed", [], rng, log, mesh)
             undisturbed = run_figures(base / "undisturbed", code, wall)
             (base / "undisturbed.json").write_text(json.dumps({"config": asdict(cfg), "figures": undisturbed}) + "\n")
         else:
@@ -295,7 +474,7 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
     faults = plan_faults(cfg, rng)
     log(f"[chaos] chaos run -> {base / 'chaos'}: {len(faults)} faults within env steps "
         f"{faults[0].at_step if faults else 0}-{faults[-1].at_step if faults else 0}")
-    code, wall = run_under_faults(cfg, base / "chaos", faults, rng, log)
+    code, wall, station = run_under_faults(cfg, base / "chaos", faults, rng, log, mesh)
     report = run_figures(base / "chaos", code, wall)
     report.update({
         "kills": sum(f.done for f in faults if f.kind == "kill"),
@@ -303,6 +482,15 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
         "router_restarts": sum(f.done for f in faults if f.kind == "router"),
         "faults": [asdict(f) for f in faults], "config": asdict(cfg),
     })
+    if mesh is not None:
+        report.update(hosts=cfg.hosts, delay_ms=cfg.delay_ms, loss_percent=cfg.loss_percent,
+                      partitions=[{"host": f.target, "seconds": f.duration, "done": f.done, "detail": f.detail}
+                                  for f in faults if f.kind == "partition"])
+        placement = json.loads((base / "chaos" / "mesh.json").read_text())["placement"] \
+            if (base / "chaos" / "mesh.json").exists() else {}
+        report["placement"] = placement
+    if station is not None:
+        report["station"] = station
     if undisturbed is not None:
         report["undisturbed"] = undisturbed
         if undisturbed["final_return"] and report["final_return"] is not None:
@@ -324,7 +512,8 @@ def _options():
 
     return (Option("task", choices=TASK_NAMES), Option("method", choices=METHODS), Option("steps"), Option("seed"),
             Option("actors"), Option("kills"), Option("freezes"), Option("router_restarts"), Option("baseline"),
-            Option("run_dir"), Option("insecure"), Option("max_restarts"))
+            Option("run_dir"), Option("insecure"), Option("max_restarts"), Option("hosts"), Option("partition"),
+            Option("delay_ms"), Option("loss_percent"), Option("deadline"), Option("mesh_bench"))
 
 
 CHAOS_OPTIONS = _options()
@@ -334,6 +523,13 @@ def run(args) -> int:
     from common.config import option_values
 
     cfg = ChaosConfig(**option_values(args, CHAOS_OPTIONS))
+    if cfg.hosts > 1:
+        from proctor.mesh import MeshUnavailable, check_requirements
+
+        try:
+            check_requirements()
+        except MeshUnavailable as exc:
+            raise SystemExit(f"proctor chaos --hosts {cfg.hosts}: {exc}") from None
     report = run_chaos(cfg, log=(lambda m: print(m, file=sys.stderr, flush=True)) if args.json else print)
     if args.json:
         print(json.dumps({k: v for k, v in report.items() if k not in ("faults", "config")}))
@@ -344,4 +540,21 @@ def run(args) -> int:
             print(f"{k:>24}: {report.get(k)}" + (f"   (undisturbed {report['undisturbed'].get(k)})"
                                                   if "undisturbed" in report and k in report["undisturbed"] else ""))
     ok = report["exit_code"] == 0 and report["lost"] == 0 and report["duplicates"] == 0 and report["human_lost"] == 0
+    if "station" in report:
+        ok = ok and station_held(report["station"])
     return 0 if ok else 1
+
+
+def station_held(station: dict) -> bool:
+    """The partition station's verdict: the actor held by its watchdog within its deadline of the
+    cut (plus `HOLD_SLACK_MS` of scheduling), and nothing of the cut lease moved it after the heal."""
+    return (station.get("phase") == "done" and station.get("hold_by") == "watchdog"
+            and station.get("hold_after_cut_ms") is not None
+            and station["hold_after_cut_ms"] <= station["deadline_ms"] + HOLD_SLACK_MS
+            and station.get("moves_after_heal") == 0 and station.get("cmd_seq_advances_after_heal") == 0
+            and station.get("fresh_lease_steps", 0) > 0)
+
+
+#: milliseconds a hold may come after the cut beyond the actor's deadline (the last command's
+#: way in and the watchdog's wake-up on a loaded machine)
+HOLD_SLACK_MS = 100.0
