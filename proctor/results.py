@@ -713,6 +713,60 @@ def sac_difficulty_summary(results: Path) -> str:
     return "\n".join(lines)
 
 
+# --- the learner metrics of the reference runs (ablations/notes.md; was reference_metrics.py) ---
+
+REFERENCE_KEYS = ("return_mean", "alpha", "policy/entropy", "q/mean", "disc/accuracy", "disc/d_policy",
+                  "loss/imitation", "loss/bc")
+REFERENCE_STEPS = (1_000, 1_500, 2_000, 3_000, 5_000, 7_500, 10_000)
+
+
+def reference_metrics(results: Path) -> str:
+    """GAIL-SAC's and IA-SAC's learner metrics in `active-track/before-one-loop/`, mean over seeds at chosen steps."""
+    cells = results / "active-track" / "before-one-loop" / "cells"
+    recs = {m: [load(p) for p in sorted(cells.glob(f"{m}-b500-s*.json"))] for m in ("gail_sac", "ia_sac")}
+    lines = ["| method | env steps | " + " | ".join(REFERENCE_KEYS) + " |", "|---|---|" + "---|" * len(REFERENCE_KEYS)]
+    for m, rs in recs.items():
+        for step in REFERENCE_STEPS:
+            rows = [next(r for r in rec["rows"] if r["env_steps"] == step) for rec in rs]
+            values = [[r[k] for r in rows if k in r] for k in REFERENCE_KEYS]
+            lines.append(f"| {m} | {step} | " + " | ".join(f"{np.mean(v):.3g}" if v else "–" for v in values) + " |")
+    lines.append("")
+    for m, rs in recs.items():
+        to160 = ", ".join(n(steps_to_threshold("active_track", rec["rows"])) for rec in rs)
+        share = np.mean([rec["rows"][-1]["human_buffer"] / (rec["rows"][-1]["human_buffer"] + rec["rows"][-1]["agent_buffer"])
+                         for rec in rs])
+        line = f"- {m}: steps to 160 {to160}; R_E's share of the replay at the end {share:.3f}"
+        if m == "gail_sac":
+            first = [next(r for r in rec["rows"] if r.get("disc_updates", 0) > 0) for rec in rs]
+            line += "; first evaluation with D trained (env steps, R_E size): " + ", ".join(
+                f"({f['env_steps']}, {f['human_buffer']})" for f in first)
+        lines.append(line)
+    return "\n".join(lines)
+
+
+# --- learner speed (`proctor bench learner` before / after, learner-speed/bench-*.json) ---
+
+
+def learner_speed(results: Path) -> str:
+    """Our SAC's and GAIL-SAC's gradient steps/s as a ratio to stable-baselines3's SAC, per run."""
+    runs = [(p.stem.removeprefix("bench-").replace("-", " "), load(p)) for p in
+            sorted((results / "learner-speed").glob("bench-*.json"), key=lambda p: (p.stem.split("-")[1] != "before", p.stem))]
+    lines = ["| run | our SAC, ftz | our SAC, ieee | GAIL-SAC, ftz | GAIL-SAC, ieee |", "|---|---|---|---|---|"]
+    for label, d in runs:
+        r, q = d["ratio_vs_sb3"], d["ratio_vs_sb3_quartiles"]
+        lines.append(f"| {label} | " + " | ".join(
+            f"{r[mode][m]:.2f}" + (f" [{q[mode][m][0]:.2f}–{q[mode][m][1]:.2f}]" if mode == "ftz" else "")
+            for m in ("ours_sac", "ours_gail_sac") for mode in ("ftz", "ieee")) + " |")
+    lines.append("| goal | ≥ 2 | | ≥ 1.5 | |")
+    cpu = [d["ratio_vs_sb3_cpu"]["ftz"] for _, d in runs if "ratio_vs_sb3_cpu" in d]
+    sb3 = [d["steps_per_s"][mode]["sb3_sac"] for _, d in runs for mode in ("ftz", "ieee")]
+    lines += ["", "Ratios by CPU time (the runs that have them, ftz): SAC "
+              + ", ".join(f"{c['ours_sac']:.2f}" for c in cpu) + "; GAIL-SAC " + ", ".join(f"{c['ours_gail_sac']:.2f}" for c in cpu)
+              + f". Stable-baselines3's own rate over these runs: {min(sb3):.1f}–{max(sb3):.1f} steps/s (the machine's "
+              "load), which is why only in-process ratios are compared."]
+    return "\n".join(lines)
+
+
 # --- the outputs and the command ---
 
 
@@ -763,6 +817,8 @@ def outputs(results: Path) -> list[Output]:
         Output("up-vs-train/README.md", {"topologies": up_vs_train_topologies, "default-form": up_vs_train_default,
                                          "default-before": up_vs_train_before}),
         Output("chaos/README.md", {"chaos": chaos_table}),
+        Output("learner-speed/README.md", {"ratios": learner_speed}),
+        Output("ablations/notes.md", {"reference-metrics": reference_metrics}),
         Output("gauze-retrieve-difficulty/sac_table.md", sac_difficulty_table),
         Output("gauze-retrieve-difficulty/README.md", {"sac": sac_difficulty_summary}),
     ]

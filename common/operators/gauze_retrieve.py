@@ -16,7 +16,7 @@ Moves are proportional, 0.5 of the remaining error per step (saturating at 1 cm)
 dead-beat step but stable under a one-step reaction delay. The lift needs no phase of its own for
 SurRoL's 4.5 cm lift height: the jaw stays closed and the tip rises 1 cm a step.
 
-Measured (`python results/gauze-retrieve-difficulty/operator_success.py --episodes 50`, seeds 0-49) on
+Measured (50 episodes, seeds 0-49; results/gauze-retrieve-difficulty/README.md, `before/` and `after/`) on
 the SurRoL-sized task: 100 % success with no noise (15.0 steps on average), 96 % with noise_std 0.1,
 100 % with a one-step delay; the same when it takes over at the task trigger's step 5 (100 / 96 /
 100 %). On the task before it was made SurRoL-sized (2.5 cm lift): 100 % (12.7 steps), 94 %, 100 %.
