@@ -47,9 +47,14 @@ def _tracked() -> list[str]:
     return [f for f in out.stdout.split("\0") if f]
 
 
+SELF = Path(__file__).resolve().relative_to(ROOT).as_posix()  # this file spells out what it looks for
+
+
 def _texts() -> dict[str, str]:
     texts = {}
     for name in _tracked():
+        if name == SELF:
+            continue
         try:
             data = (ROOT / name).read_bytes()
         except (FileNotFoundError, IsADirectoryError):  # deleted in the work tree, not yet committed
