@@ -93,7 +93,9 @@ class ActiveTrackTrigger:
 
 
 class GauzeRetrieveTrigger:
-    """The agent has not grasped the gauze after `patience` steps of an episode: show it the rest.
+    """An episode has reached `patience` steps without a lift (a lift ends it): show the agent the rest.
+
+    `needs_help` looks at the episode's step count alone, not at the grasp or where the tool is.
 
     The segment lasts until the episode ends (success or time-out) or `max_segment` steps.
     """
