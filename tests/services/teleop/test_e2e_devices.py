@@ -26,7 +26,7 @@ STEPS = 60  # human steps to drive (>= 50 asserted)
 #: the actor's deadline: 0.2 s rather than the default 0.1 s, so that a loaded 2-core machine (the
 #: station, actor and supervisor share one process here) does not make a command late mid-drive
 DEADLINE = 0.2
-#: tolerance of the hold timing (the issue's "deadline + 10 ms")
+#: tolerance of the hold timing (the requirement: held within "deadline + 10 ms")
 SLACK = 0.010
 
 
@@ -53,7 +53,7 @@ def check_trial(r: dict, exact_off_axis: bool = True) -> None:
     # the actor's own stamps: held at most a deadline after the last human step (sooner when the
     # device's stop command says the operator let go: the actor holds right after it)
     assert 0 <= r["hold_after_last_step"] <= DEADLINE + SLACK, (r["hold_after_last_step"], period)
-    # the bound, from the release input: held within the deadline + 10 ms
+    # the bound, from the release input: held within the deadline + 10 ms
     assert r["hold_after_release"] <= DEADLINE + SLACK, (r["hold_after_release"], period)
     # handed back to the agent after the hold grace (release query + supervisor: well under 3 s more)
     assert HOLD_GRACE <= r["back_to_agent_after_hold"] <= HOLD_GRACE + 3.0, r["back_to_agent_after_hold"]
