@@ -28,7 +28,8 @@ Flows: a put travels as an *ingress* put from its publisher and an *egress* put 
 (and a declared publisher sends only once the router told it, by an egress `declare_subscriber`,
 that someone subscribes: the actor's frames rely on that matching status too),
 a query as an ingress query to the router and an egress query to the queryable, and its replies the
-other way; so a "subscribes" grant is ingress `declare_subscriber` + egress `put`, and so on
+other way (a querier is also told of the queryable, egress `declare_queryable`: a host router that
+logs in as an actor routes the actors' queries by it); so a "subscribes" grant is ingress `declare_subscriber` + egress `put`, and so on
 (`_verbs`). `write_deployment_secrets(dir)` makes fresh random passwords, one file per user (mode
 0600), the router's `credentials.txt` dictionary and `router-secure.json5`; `proctor secure init`
 calls it. Nothing secret is committed: tests and `proctor up` generate their own. usrpwd alone does
@@ -75,7 +76,8 @@ def _verbs():
         # a declared publisher sends only while the router has told it of a matching subscriber
         "puts": grants(("ingress", "put"), ("egress", "declare_subscriber")),
         "subscribes": grants(("ingress", "declare_subscriber"), ("egress", "put")),
-        "queries": grants(("ingress", "query"), ("egress", "reply")),
+        # a router linked in as this user (an actor host's router) must hear of the queryable to route a query to it
+        "queries": grants(("ingress", "query"), ("egress", "reply"), ("egress", "declare_queryable")),
         "serves": grants(("ingress", "declare_queryable"), ("egress", "query"), ("ingress", "reply")),
         "declares_token": grants(("ingress", "liveliness_token")),
         "watches_tokens": grants(("ingress", "declare_liveliness_subscriber"), ("egress", "liveliness_token")),
