@@ -300,43 +300,59 @@ def run_under_faults(cfg: ChaosConfig, run_dir: Path, faults: list[Fault], rng: 
     with (run_dir.parent / f"{run_dir.name}.log").open("w") as out:
         proc = subprocess.Popen(up_command(cfg, run_dir, mesh.tag if mesh else None), cwd=ROOT, stdout=out,
                                 stderr=subprocess.STDOUT)
-        last_kill: dict[str, float] = {}
-        pending = list(faults)
-        produced, polled = 0, -1e9
-        while proc.poll() is None:
-            now = time.monotonic() - t0
-            if probe is not None:
-                probe.start_when_ready(cfg.insecure)
-            if pending and now - polled >= PROGRESS_POLL_S:
-                produced, polled = steps_produced(run_dir), now
-            if pending and produced >= pending[0].at_step and now >= pending[0].not_before:
-                fault = pending[0]
-                if fault.kind == "partition":
-                    if probe is not None and not probe.driving() and produced < PARTITION_LATEST_SHARE * cfg.steps:
-                        fault.not_before = now + PROGRESS_POLL_S  # its station does not drive yet
-                        continue
-                    cut_and_heal(fault, mesh, probe, log)
-                    pending.pop(0)
-                    continue
-                pids = read_pids(run_dir)
-                target = pick_target(fault, pids, last_kill, now, rng)
-                if target is None:  # nothing eligible yet: try again shortly
-                    fault.not_before = now + 1.0
-                    continue
-                fault.target = target
-                inject(fault, pids[target], rng, log)
-                if not fault.done:  # the pid had just exited (a restart under way): try again shortly
-                    fault.not_before = now + 1.0
-                    continue
-                pending.pop(0)
-                if fault.kind == "kill":
-                    last_kill[target] = now
-                continue
-            time.sleep(0.2)
+        try:
+            pending = _deliver(cfg, run_dir, proc, faults, rng, log, t0, mesh, probe)
+        finally:
+            if proc.poll() is None:  # interrupted: stop the run (its services with it)
+                proc.terminate()
+                try:
+                    proc.wait(60)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         for fault in pending:
             fault.detail = "the run ended first"
     station = probe.finish(timeout=10.0) if probe is not None else None
     return proc.returncode, time.monotonic() - t0, station
+
+
+def _deliver(cfg: ChaosConfig, run_dir: Path, proc, faults: list[Fault], rng: random.Random, log, t0: float, mesh,
+             probe) -> list[Fault]:
+    """Deliver `faults` on their schedule while the run `proc` goes on; the faults left undelivered."""
+    last_kill: dict[str, float] = {}
+    pending = list(faults)
+    produced, polled = 0, -1e9
+    while proc.poll() is None:
+        now = time.monotonic() - t0
+        if probe is not None:
+            probe.start_when_ready(cfg.insecure)
+        if pending and now - polled >= PROGRESS_POLL_S:
+            produced, polled = steps_produced(run_dir), now
+        if pending and produced >= pending[0].at_step and now >= pending[0].not_before:
+            fault = pending[0]
+            if fault.kind == "partition":
+                if probe is not None and not probe.driving() and produced < PARTITION_LATEST_SHARE * cfg.steps:
+                    fault.not_before = now + PROGRESS_POLL_S  # its station does not drive yet
+                    continue
+                cut_and_heal(fault, mesh, probe, log)
+                pending.pop(0)
+                continue
+            pids = read_pids(run_dir)
+            target = pick_target(fault, pids, last_kill, now, rng)
+            if target is None:  # nothing eligible yet: try again shortly
+                fault.not_before = now + 1.0
+                continue
+            fault.target = target
+            inject(fault, pids[target], rng, log)
+            if not fault.done:  # the pid had just exited (a restart under way): try again shortly
+                fault.not_before = now + 1.0
+                continue
+            pending.pop(0)
+            if fault.kind == "kill":
+                last_kill[target] = now
+            continue
+        time.sleep(0.2)
+    return pending
 
 
 def replay_figures(run_dir: Path) -> dict:
@@ -550,7 +566,7 @@ def station_held(station: dict) -> bool:
     cut (plus `HOLD_SLACK_MS` of scheduling), and nothing of the cut lease moved it after the heal."""
     return (station.get("phase") == "done" and station.get("hold_by") == "watchdog"
             and station.get("hold_after_cut_ms") is not None
-            and station["hold_after_cut_ms"] <= station["deadline_ms"] + HOLD_SLACK_MS
+            and 0 <= station["hold_after_cut_ms"] <= station["deadline_ms"] + HOLD_SLACK_MS
             and station.get("moves_after_heal") == 0 and station.get("cmd_seq_advances_after_heal") == 0
             and station.get("fresh_lease_steps", 0) > 0)
 

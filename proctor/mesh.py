@@ -278,6 +278,14 @@ def uplink_endpoint(host: Host, secure: bool) -> str:
     return f"{'tls' if secure else 'tcp'}/{host.central_address}:{RELAY_PORT}"
 
 
+#: a host router tries to reach the central router again every 0.25 s doubling to 1 s (zenoh's
+#: default for routers: 1 s doubling to 4 s), so a healed link comes back within about a second
+UPLINK_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+#: and gives up one attempt after 3 s (zenoh's default 10 s): an attempt started into a cut link
+#: (its TCP SYNs dropped, retried with growing gaps) does not hold up the first one after the heal
+UPLINK_OPEN_TIMEOUT_MS = 3000
+
+
 def host_router_config(central_config: dict | None, uplink: str, actor_password: str | None = None,
                        tls_ca: str | None = None) -> dict:
     """A host router's config (docs/deploy.md): the central router's secure config (credentials
@@ -291,15 +299,17 @@ def host_router_config(central_config: dict | None, uplink: str, actor_password:
     it, allowed everything: what crosses it was already checked by the central router, which grants
     the link what an actor may do. Without `central_config` (an insecure mesh): no authentication."""
     if central_config is None:
-        return {"mode": "router", "connect": {"endpoints": [uplink]},
+        return {"mode": "router", "connect": {"endpoints": [uplink], "retry": UPLINK_RETRY},
                 "listen": {"endpoints": [f"tcp/127.0.0.1:{ROUTER_PORT}"]},
-                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                "transport": {"unicast": {"open_timeout": UPLINK_OPEN_TIMEOUT_MS}}}
     from common.security import MESSAGES
 
     if not uplink.startswith("tls/"):
         raise ValueError(f"a secure host router links up with TLS (its access control names the link by it), got {uplink}")
     conf = copy.deepcopy(central_config)
-    conf["connect"] = {"endpoints": [uplink]}
+    conf["connect"] = {"endpoints": [uplink], "retry": UPLINK_RETRY}
+    conf["transport"].setdefault("unicast", {})["open_timeout"] = UPLINK_OPEN_TIMEOUT_MS
     conf["listen"] = {"endpoints": [f"tcp/127.0.0.1:{ROUTER_PORT}"]}
     conf["transport"]["auth"]["usrpwd"].update({"user": "actor", "password": actor_password or ""})
     conf["transport"]["link"] = {"tls": {"root_ca_certificate": tls_ca}}
@@ -533,44 +543,58 @@ class PartitionStation:
             cmd_pub = session.declare_publisher(K.cmd(self.actor), congestion_control=zenoh.CongestionControl.BLOCK,
                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
             hb_pub = session.declare_publisher(K.heartbeat, congestion_control=zenoh.CongestionControl.BLOCK)
-            _wait_alive(session, K.alive("actor", self.actor), timeout=self.timeout)
+            self._save(phase="starting")
+            states.wait(lambda m: True, 0, timeout=self.timeout)  # the actor is up and its state reaches us
             _wait_alive(session, K.alive("supervisor", "*"), timeout=self.timeout)
             self._save(phase="takeover")
             sent: list[dict] = []
-            while True:  # a lease that drives `steps_before` steps without a hold
-                st, state, takeover_s = self._takeover(session, K, states, hb_pub)
-                sent.clear()
-                driven, state = self._drive(st, state, states, cmd_pub, hb_pub, self.steps_before, sent)
-                if state["mode"] != "hold" and driven >= self.steps_before:
+            st, cut_at, driving = None, None, False
+            while cut_at is None:  # drive, one command per state, until the cut (a lease held before: a new one)
+                ctl = _read_json(self.control)
+                if ctl.get("cut_at"):
+                    cut_at = ctl["cut_at"]
                     break
-                self.report["holds_before_cut"] += 1
-                self._release(session, K, st)
+                last = states.items[-1][1] if states.items else None
+                if st is not None and last is not None and last["epoch"] == st.epoch and last["mode"] == "hold":
+                    self.report["holds_before_cut"] += 1
+                    self._release(session, K, st)
+                    st = None
+                if st is None:
+                    self._save(phase="takeover")
+                    driving = False
+                    st, state, takeover_s = self._takeover(session, K, states, hb_pub)
+                    sent.clear()
+                    first_steps = state["info"]["human_steps"]
+                    continue
+                now = time.monotonic()
+                if st.heartbeat_due(now):
+                    hb_pub.put(encode("heartbeat", st.heartbeat_message(now)))
+                if last is not None and last["epoch"] == st.epoch and st.ready(last):
+                    msg = st.cmd_message(np.asarray(PROBE_ACTION, np.float32), last)
+                    sent.append(msg)
+                    cmd_pub.put(encode("cmd", msg))
+                    driven = last["info"]["human_steps"] - first_steps
+                    if not driving and driven >= self.steps_before:
+                        driving = True
+                        self._save(phase="driving", epoch=st.epoch, takeover_ms=round(1e3 * takeover_s, 1))
+                time.sleep(0.002)
             epoch = st.epoch
-            self._save(phase="driving", epoch=epoch, takeover_ms=round(1e3 * takeover_s, 1), steps_before_cut=driven)
-            # keep driving (one command per state) until the cut; then one command per period through it
-            cut_at = None
-            while True:
+            last = states.items[-1][1]
+            self.report.update(driving_at_cut=driving, steps_before_cut=last["info"]["human_steps"] - first_steps
+                               if last["epoch"] == epoch else None, mode_at_cut=last["mode"] if last["epoch"] == epoch else None)
+            seq_at_cut = max((m["seq"] for m in sent if m["sent"] <= cut_at), default=-1)
+            while True:  # through the cut: heartbeats, and a command every period answering the last state seen
                 now = time.monotonic()
                 if st.heartbeat_due(now):
                     hb_pub.put(encode("heartbeat", st.heartbeat_message(now)))
                 ctl = _read_json(self.control)
-                if cut_at is None and ctl.get("cut_at"):
-                    cut_at = ctl["cut_at"]
-                    seq_at_cut = max((m["seq"] for m in sent if m["sent"] <= cut_at), default=-1)
                 if ctl.get("healed_at"):
                     healed_at = ctl["healed_at"]
                     break
-                last = states.items[-1][1] if states.items else state
-                if cut_at is None and st.ready(last):
-                    msg = st.cmd_message(np.asarray(PROBE_ACTION, np.float32), last)
-                elif cut_at is not None:
-                    msg = st.cmd_message(np.asarray(PROBE_ACTION, np.float32), last)  # into the cut
-                else:
-                    msg = None
-                if msg is not None:
-                    sent.append(msg)
-                    cmd_pub.put(encode("cmd", msg))
-                time.sleep(self.period if cut_at is not None else 0.005)
+                msg = st.cmd_message(np.asarray(PROBE_ACTION, np.float32), states.items[-1][1])
+                sent.append(msg)
+                cmd_pub.put(encode("cmd", msg))
+                time.sleep(self.period)
             before = [m for m in sent if m["sent"] <= cut_at]
             during = [m for m in sent if cut_at < m["sent"] <= healed_at]
             self._save(phase="healed", cmds_before_cut=len(before), cmds_during_cut=len(during))
