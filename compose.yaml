@@ -79,8 +79,9 @@ services:
     environment: {<<: *proctor-env, PROCTOR_ZENOH_USER: station, PROCTOR_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_password}
     volumes: ["./runs:/runs", "./deploy/secrets/station.password:/run/secrets/zenoh_password:ro"]
     restart: "no"
+    # --wait: the actor may still be importing torch and loading pybullet on a loaded machine (21 s seen)
     command: ["proctor", "attach", "--actor", "actor-0", "--device", "scripted", "--station-id", "scripted-station",
-              "--steps", "100", "--start-delay", "5"]
+              "--steps", "100", "--start-delay", "5", "--wait", "120"]
 
   # the web dashboard (`proctor dashboard`; `proctor up --dashboard HOST:PORT` runs it): log in as
   # researcher with deploy/secrets/dashboard-web.password
