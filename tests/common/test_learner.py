@@ -515,6 +515,7 @@ def test_config_validation():
 # --- End to end ---
 
 
+@pytest.mark.slow  # a 4,000-step training run (~50 s)
 def test_sac_learns_pendulum():
     from proctor.pendulum_check import run
 

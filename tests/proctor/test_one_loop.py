@@ -26,6 +26,7 @@ def up_sync(task, method, seed, steps, run_dir):
     return subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+@pytest.mark.slow  # 8 runs each way, 1-5 min apiece
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("task", sorted(STEPS))
 @pytest.mark.parametrize("method", METHODS)
