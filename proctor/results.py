@@ -331,7 +331,7 @@ def _rule10(f):
     why = []
     if fastest:
         why.append(f"GAIL-SAC is the fastest to 0.9 at {len(fastest)} of {len(GR_BUDGETS)} budgets "
-                   f"({n(min(ratios), 1)}–{n(max(ratios), 1)}× fewer steps than the next)")
+                   f"({span([round(r, 1) for r in ratios], 1)}× fewer steps than the next)")
     for b in GR_BUDGETS:
         other = max((m for m in HUMAN if m != "gail_sac"), key=lambda m: kept[b][m])
         why.append(f"at {n(b)} it keeps the skill {'best' if b in best_at else 'less well'} "
