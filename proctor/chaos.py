@@ -67,6 +67,9 @@ PARTITION_SHARE = 0.15
 PARTITION_LATEST_SHARE = 0.5
 #: the actor host that a partition cuts off (it holds actor-0, the station's actor)
 PARTITION_HOST = 1
+#: the mesh bench's ingest batches (of 64 transitions) in all, shared by the actors: `proctor bench
+#: transport`'s 2 actors x 2,000
+MESH_BENCH_BATCHES = 4000
 #: the faults' default counts on one host (on a mesh: none)
 DEFAULT_FAULTS = {"kills": 20, "freezes": 4, "router_restarts": 2}
 
@@ -457,7 +460,7 @@ def run_chaos(cfg: ChaosConfig, log=print) -> dict:
         base = _base_dir(cfg)
         if cfg.mesh_bench:
             bench = bench_mesh(mesh, cfg.delay_ms / 1e3, base / "mesh-bench", actors=cfg.actors,
-                               deadline=cfg.deadline or 0.1, log=log)
+                               batches=max(1, MESH_BENCH_BATCHES // cfg.actors), deadline=cfg.deadline or 0.1, log=log)
             (base / "mesh-bench.json").write_text(json.dumps(bench, indent=2) + "\n")
         report = _run_chaos(cfg, mesh, log)
     if bench is not None:
