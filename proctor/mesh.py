@@ -628,6 +628,9 @@ class PartitionStation:
                 last_seq_sent_before_cut=seq_at_cut, last_seq_accepted=first["info"].get("last_cmd_seq"),
                 accepted_sent_after_cut=max(0, first["info"].get("last_cmd_seq", -1) - seq_at_cut),
                 stale_cmds_sent_after_heal=replayed + 1, states_after_heal=len(after),
+                # the actor's states that reached the central host while the link was cut (half a
+                # second after the cut: what was already on its way may arrive)
+                states_during_cut=sum(1 for t, _ in list(states.items) if cut_at + 0.5 < t <= healed_at),
                 moves_after_heal=moved, cmd_seq_advances_after_heal=seq_moves)
             self._release(session, K, st)
             st2, state2, takeover2_s = self._takeover(session, K, states, hb_pub)
