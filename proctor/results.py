@@ -268,7 +268,7 @@ def active_track_claims(results: Path) -> str:
              "the paper's form exactly |", "|---|---|---|---|---|"]
     for i, ((claim, figures, paper_text), rule) in enumerate(zip(rows, RULES_AT), start=1):
         paper_cell = paper_text if paper_text == "—" else (
-            (paper_text + ": " if paper_text else "") + verdict(rule, f, "paper"))
+            (paper_text + "; " if paper_text else "") + verdict(rule, f, "paper"))
         lines.append(f"| {i} | {claim} | {figures} | {verdict(rule, f)} | {paper_cell} |")
     full = [r for m in METHODS for r in f[m]["records"]]
     lines += ["", f"Cells: `active-track/full/cells/` ({len(full)} of 12; commits {commits(full)}); the paper's form: "
