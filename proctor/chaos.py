@@ -144,10 +144,10 @@ def up_command(cfg: ChaosConfig, run_dir: Path, mesh_tag: str | None = None) -> 
     if mesh_tag is not None:
         argv = [sys.executable, "-m", "proctor.mesh", "up", "--tag", mesh_tag, "--hosts", str(cfg.hosts),
                 "--delay", str(cfg.delay_ms / 1e3)]
-    else:
-        argv = [sys.executable, "-m", "proctor.cli", "up"]
         if cfg.deadline is not None:
             argv += ["--actor-arg=--deadline", f"--actor-arg={cfg.deadline}"]
+    else:
+        argv = [sys.executable, "-m", "proctor.cli", "up"]
     argv += ["--actors", str(cfg.actors), "--without", "station",
             "--task", cfg.task, "--method", cfg.method, "--seed", str(cfg.seed), "--steps", str(cfg.steps),
             "--run-dir", str(run_dir), "--compose", str(ROOT / "compose.yaml"), "--max-restarts", str(cfg.max_restarts)]

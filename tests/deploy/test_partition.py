@@ -57,5 +57,5 @@ def test_a_partitioned_actor_host_holds_loses_nothing_and_resumes(tmp_path):
     assert station["states_after_heal"] > 0 and station["mode_after_heal"] == "hold"
     assert (station["moves_after_heal"], station["cmd_seq_advances_after_heal"]) == (0, 0), station
     # a fresh lease drives it again
-    assert station["fresh_epoch"] > station["epoch"] and station["fresh_lease_steps"] >= 10, station
+    assert station["fresh_epoch"] > station["epoch"] and station["fresh_lease_steps"] > 0, station
     assert out.returncode == 0

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from proctor.chaos import ChaosConfig, plan_faults
+from proctor.chaos import ChaosConfig, plan_faults, station_held, up_command
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -21,6 +21,30 @@ def test_the_fault_schedule_is_seeded_and_spread_over_the_run():
     # placed by progress, so a fast machine cannot finish the run before the schedule
     assert steps == sorted(steps) and steps[0] >= 300 and steps[-1] <= 0.6 * 6000
     assert all(f.not_before >= 8.0 for f in a)
+
+
+def test_a_mesh_run_cuts_one_actor_host_and_kills_nothing_unless_asked():
+    one = plan_faults(ChaosConfig(steps=6000), random.Random(1))
+    assert sorted(f.kind for f in one).count("kill") == 20  # one host: the defaults
+    mesh = plan_faults(ChaosConfig(steps=6000, hosts=3, partition=30), random.Random(1))
+    assert [(f.kind, f.target, f.duration, f.at_step) for f in mesh] == [("partition", "host-1", 30, 900)]
+    both = plan_faults(ChaosConfig(steps=6000, hosts=3, partition=30, kills=2), random.Random(1))
+    assert sorted(f.kind for f in both) == ["kill", "kill", "partition"]
+    argv = up_command(ChaosConfig(hosts=3, deadline=0.25), Path("/tmp/x"), mesh_tag="pc1")
+    assert argv[1:4] == ["-m", "proctor.mesh", "up"] and "--actor-arg=--deadline" in argv and "--actor-arg=0.25" in argv
+
+
+def test_the_partition_station_verdict():
+    good = {"phase": "done", "hold_by": "watchdog", "hold_after_cut_ms": 80.0, "deadline_ms": 100.0,
+            "moves_after_heal": 0, "cmd_seq_advances_after_heal": 0, "fresh_lease_steps": 10}
+    assert station_held(good)
+    assert not station_held({**good, "hold_after_cut_ms": -50.0})  # held before the cut: not the cut's hold
+    assert not station_held({**good, "hold_after_cut_ms": 400.0})  # held late
+    assert not station_held({**good, "hold_by": "let_go"})
+    assert not station_held({**good, "moves_after_heal": 1})
+    assert not station_held({**good, "cmd_seq_advances_after_heal": 2})
+    assert not station_held({**good, "fresh_lease_steps": 0})
+    assert not station_held({**good, "phase": "healed"})
 
 
 @pytest.mark.timeout(900)
