@@ -13,10 +13,15 @@ compose.yaml (${VAR:-default} as compose substitutes it) and from the rendered m
 and the other run-time values as Kubernetes fills them in): credentials from a real `proctor secure
 init`, a router from the wheel with its secure config (the stand-in for the eclipse/zenoh image),
 container paths (volumes, secrets) mapped to scratch directories and service host names to the
-loopback router. Each long-running service must show it is alive (its own "ready" line, and what
-the dashboard, logged in for real, sees of it on Zenoh), then it is terminated and must exit 0; the
+loopback router. Each long-running service must show it is alive (what its deployment's dashboard,
+logged in for real, receives from it on Zenoh: a learner's stats, an actor's state, the supervisor's
+leases, an evaluation of the learner's weights; the dashboard's own page behind its login), then it
+is terminated (SIGTERM, as a container's stop) and must exit 0 without a traceback; the
 station's scripted attach runs to completion; the experiment Job's cell is started until its
-training has begun (a whole cell is a full training run).
+training has begun (a whole cell is a full training run of its task's steps). Only the first pod of
+the StatefulSet runs (actor-0: its replicas differ in $(POD_NAME) only), and the station's attach
+starts once its actor and a supervisor are seen (compose starts it with the others, and its
+--start-delay gives them the time they need on a lab machine, not on a loaded test machine).
 """
 from __future__ import annotations
 
@@ -249,6 +254,7 @@ def compose_containers(compose: Path, variables: dict, project: Path) -> tuple[d
         sub = lambda v: interpolate(str(v), variables)  # noqa: E731
         mounts = {}
         for volume in svc.get("volumes", []):
+            assert isinstance(volume, str), f"{name}: the long volume syntax: teach compose_containers"
             host, path = sub(volume).split(":")[:2]
             mounts[path] = (project / host).resolve() if host.startswith(".") else Path(host)
         ports = [int(sub(p).split(":")[-1].split("/")[0]) for p in svc.get("ports", [])]
@@ -583,7 +589,7 @@ def test_every_command_of_compose_and_k8s_starts_from_the_image(image_install, t
         codes = {**runner.stop(*services), **runner.stop(*routers)}
         print(f"up (s after the start): { {p.name: round(t, 1) for p, t in up.items()} }; all up {all_up:.1f} s; "
               f"stopped {time.monotonic() - t0:.1f} s; CPU s {cpu}; stopped in "
-              f"{ {p.name: p.stopped_in for p in [*services, *routers]} }")
+              f"{ {p.name: p.stopped_in for p in [*services, *routers]} }; stopped once up: {stopped}")
         assert all(code == 0 for code in codes.values()), (codes, "\n".join(p.tail() for p in services if codes[p.name]))
         for p in processes:
             assert "Traceback" not in p.text(), p.tail()
