@@ -237,10 +237,10 @@ def table(records: list[dict], task: str) -> list[str]:
     groups = group_figures(records)
     head = ("| variant | seeds | final return | steps to return ≥ 160 | camera losses after half | final α | "
             "final entropy | final mean Q | final D accuracy | final share of ã at ±1 | final policy return: mean "
-            "action / sampled (n) |" if task == "active_track" else
+            "action / sampled (n) | commits |" if task == "active_track" else
             "| variant | seeds | best success rate | steps to success ≥ 0.9 | final success rate | mean success "
             "rate after half | final α | final entropy | final mean Q | final D accuracy | final share of ã at ±1 | "
-            "final policy success: mean action / sampled (n) |")
+            "final policy success: mean action / sampled (n) | commits |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for v in VARIANTS:
         g = groups.get((v, task))
@@ -250,7 +250,8 @@ def table(records: list[dict], task: str) -> list[str]:
         recs = [r for r in records if r["cell"]["variant"] == v and r["cell"]["task"] == task]
         final = final_policy_figure(recs, "return_mean" if task == "active_track" else "success_rate")
         common = (f"{fmt(g['alpha'], 2)} | {fmt(g['entropy'], 2)} | {fmt(g['q_mean'], 1)} | "
-                  f"{fmt(g['disc_accuracy'], 2)} | {fmt(g['saturation'], 2)} | {final} |")
+                  f"{fmt(g['disc_accuracy'], 2)} | {fmt(g['saturation'], 2)} | {final} | "
+                  f"{', '.join(sorted({r.get('commit', 'unknown')[:7] for r in recs}))} |")
         if task == "active_track":
             lines.append(f"| {v} | {seeds} | {fmt(g['final_return'])} | {fmt(g['steps_to_160'], 0)} | "
                          f"{fmt(g['camera_losses_after_half'])} | {common}")

@@ -560,7 +560,8 @@ def chaos_table(results: Path) -> str:
              + (f" (ratio {c['return_ratio']:.3f})" if "return_ratio" in c else "")),
             ("wall time", f"{n(c['wall_s'])} s | {n(u['wall_s'])} s" if "wall_s" in u else f"{n(c['wall_s'])} s | —")]
     lines = ["| figure | chaos | undisturbed |", "|---|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
-    lines += ["", "From `active_track-s1-kills20.json` (its `undisturbed` field is the baseline run)."]
+    lines += ["", "From `active_track-s1-kills20.json` (its `undisturbed` field is the baseline run; the record stores "
+                  "no commit, the command above names the code)."]
     return "\n".join(lines)
 
 
@@ -595,7 +596,7 @@ def beyond(results: Path) -> str:
         f"- `up-vs-train/`: default GAIL-SAC (`share_q_clip`), {len(t['seeds'])} seeds: final return "
         f"{ms(t['final'])} in `train`, {ms(u['final'])} in `up` (two-sided Mann–Whitney on the stored finals: "
         f"{mw_text(t['final'], u['final'])}); camera losses after half per seed: `train` {per_seed(t['losses'], 0, ', ')}, "
-        f"`up` {per_seed(u['losses'], 0, ', ')}."
+        f"`up` {per_seed(u['losses'], 0, ', ')} (commits {commits(t['records'] + u['records'])})."
         + (f" `up1` (one asynchronous actor) seeds {', '.join(map(str, g[('gail_sac', 'up1')]['seeds']))}: "
            f"{per_seed(g[('gail_sac', 'up1')]['final'], 1, ', ')}." if ("gail_sac", "up1") in g else ""),
         f"- `ablations/`: {a['variants']} variants beside the paper form and IA-SAC, {a['rows']} rows in all, "
@@ -603,7 +604,7 @@ def beyond(results: Path) -> str:
         f"- `active-track/effort/` ({sum(len(v) for v in at.values())} cells): no camera loss after {n(EFFORT_AFTER)} steps "
         f"on every seed at no budget from {n(min(b for _, b in at))} to {n(max(b for _, b in at))}: per budget, "
         + ", ".join(at_lines) + f"; the runs used {n(min(at_human))}–{n(max(at_human))} human steps (per-budget means "
-        f"{n(min(at_means))}–{n(max(at_means))}).",
+        f"{n(min(at_means))}–{n(max(at_means))}; commits {commits([r for v in at.values() for r in v])}).",
         f"- `gauze-retrieve/effort/` ({sum(len(v['seeds']) for v in e.values())} of 36 cells): mean success after half "
         "(per seed) and mean steps to success ≥ 0.9, per budget:",
         "",
@@ -655,17 +656,20 @@ def summary(results: Path) -> str:
         + ", ".join(f"{NAMES[m]} {n(np.mean(g[(m, 'train')]['last10']), 1)} / {n(np.mean(g[(m, 'up')]['last10']), 1)}"
                     for m in ("sac", "hi_sac", "ia_sac"))
         + f" (3 seeds); default GAIL-SAC, {len(t['seeds'])} seeds: final {ms(t['final'])} / {ms(u['final'])} "
-        f"(Mann–Whitney {mw_text(t['final'], u['final'])}).",
+        f"(Mann–Whitney {mw_text(t['final'], u['final'])}); commits "
+        f"{commits([r for k, v in g.items() if k[1] in ('train', 'up') for r in v['records']])}.",
         f"- **GauzeRetrieve** (`gauze-retrieve/full/`, {len(gr['sac']) + human_cells} of 30 cells): SAC alone reaches a "
         f"best success of {per_seed(sac_best, 2, ', ')} in 40,000 steps (seeds 0–2). {ones} of {human_cells} "
         f"human-guided cells reach 1.00. Steps to success ≥ 0.9 (mean over seeds, at 1,000 / 1,500 / 2,000): "
         + "; ".join(f"{NAMES[m]} {' / '.join(n(x) for x in to09[m])}" for m in ("gail_sac", "ia_sac", "hi_sac"))
         + f" (GAIL-SAC: {span(gail_all)} on every seed). Mean success after half: "
-        + "; ".join(f"{NAMES[m]} {arrow([np.mean(gr[(m, b)]['kept']) for b in GR_BUDGETS])}" for m in HUMAN) + ".",
+        + "; ".join(f"{NAMES[m]} {arrow([np.mean(gr[(m, b)]['kept']) for b in GR_BUDGETS])}" for m in HUMAN)
+        + f"; commits {commits(gr['sac'] + [r for m in HUMAN for b in GR_BUDGETS for r in gr[(m, b)]['records']])}.",
         f"- **Chaos** (`chaos/`): {c['kills']} SIGKILLs, {c['freezes']} freezes and {c['router_restarts']} router "
         f"restarts in one run: {c['lost']} transitions lost, {c['duplicates']} duplicated, {c['human_lost']} human "
         f"transitions lost; final return {n(c['final_return'], 1)}"
-        + (f" against {n(c['undisturbed']['final_return'], 1)} undisturbed." if "final_return" in c.get("undisturbed", {}) else "."),
+        + (f" against {n(c['undisturbed']['final_return'], 1)} undisturbed" if "final_return" in c.get("undisturbed", {}) else "")
+        + " (the record stores no commit: `chaos/README.md` names the code).",
         END,
     ]
     return "\n".join(lines) + "\n"
@@ -741,6 +745,7 @@ def reference_metrics(results: Path) -> str:
             line += "; first evaluation with D trained (env steps, R_E size): " + ", ".join(
                 f"({f['env_steps']}, {f['human_buffer']})" for f in first)
         lines.append(line)
+    lines.append(f"- commits: {commits([r for rs in recs.values() for r in rs])} (these records predate the commit field)")
     return "\n".join(lines)
 
 
@@ -763,7 +768,8 @@ def learner_speed(results: Path) -> str:
     lines += ["", "Ratios by CPU time (the runs that have them, ftz): SAC "
               + ", ".join(f"{c['ours_sac']:.2f}" for c in cpu) + "; GAIL-SAC " + ", ".join(f"{c['ours_gail_sac']:.2f}" for c in cpu)
               + f". Stable-baselines3's own rate over these runs: {min(sb3):.1f}–{max(sb3):.1f} steps/s (the machine's "
-              "load), which is why only in-process ratios are compared."]
+              "load), which is why only in-process ratios are compared. The bench JSON stores no commit: the commands "
+              "above name the code of the before and after runs."]
     return "\n".join(lines)
 
 
