@@ -17,8 +17,8 @@ loopback router. Each long-running service must show it is alive (what its deplo
 logged in for real, receives from it on Zenoh: a learner's stats, an actor's state, the supervisor's
 leases, an evaluation of the learner's weights; the dashboard's own page behind its login), then it
 is terminated (SIGTERM, as a container's stop) and must exit 0 without a traceback; the
-station's scripted attach runs to completion; the experiment Job's cell is started until its
-training has begun (a whole cell is a full training run of its task's steps). Only the first pod of
+station's scripted attach runs to completion; the experiment Job's cell runs until its training log
+has its first evaluation row (a whole cell is a full training run of its task's steps: minutes). Only the first pod of
 the StatefulSet runs (actor-0: its replicas differ in $(POD_NAME) only), and the station's attach
 starts once its actor and a supervisor are seen (compose starts it with the others, and its
 --start-delay gives them the time they need on a lab machine, not on a loaded test machine).
@@ -519,9 +519,9 @@ def came_up(p: Process, state: dict) -> bool:
         return state.get("metrics") is not None
     if role == "dashboard":  # serves its page, answers the researcher's login
         return "[dashboard] serving" in log and "actors" in state
-    if role == "experiment":  # its cell's training has begun
-        runs = Path(flag(c, "--runs"))
-        return "cell(s) to run" in log and any(": started" in f.read_text() for f in runs.rglob("train.log"))
+    if role == "experiment":  # its cell trains: the first evaluation row of its training log
+        logs = [f.read_text() for f in Path(flag(c, "--runs")).rglob("train.log")]
+        return "cell(s) to run" in log and any(re.search(r"\[train\] step +\d+/\d+ return", t) for t in logs)
     raise AssertionError(f"{c.name}: no check of `proctor {role}`: teach came_up")
 
 
