@@ -161,3 +161,29 @@ def test_number_formatting():
     assert R.ms([1.0, 3.0]) == "2.0 ± 1.0"
     assert R.span([3000.0, 3000.0]) == "3,000" and R.span([3000.0, 32000.0]) == "3,000–32,000"
 
+
+
+def test_a_doc_outside_results_gets_the_study_block_only_where_it_has_the_markers(copy):
+    doc = copy.parent / "docs" / "method.md"
+    doc.parent.mkdir(exist_ok=True)
+    doc.write_text("prose without markers\n")
+    assert doc.resolve() not in {p.resolve() for p in R.build(copy)}
+    doc.write_text(f"prose\n{R.BEGIN.format('study')}\nstale\n{R.END}\nmore prose\n")
+    built = {p.resolve(): text for p, text in R.build(copy).items()}
+    text = built[doc.resolve()]
+    assert text.startswith("prose\n") and text.endswith(f"{R.END}\nmore prose\n") and "stale" not in text
+    assert "| `share_q_clip` (default) |" in text
+    doc.unlink()
+
+
+@pytest.mark.slow
+def test_plots_are_redrawn_and_the_tables_still_match(copy):
+    png = copy / "active-track" / "full" / "learning_curves.png"
+    png.unlink()
+    assert _main_plots(copy) == 0
+    assert png.stat().st_size > 0
+    assert R.check(copy) == []
+
+
+def _main_plots(results: Path) -> int:
+    return R.main(type("Args", (), {"results": str(results), "check": False, "plots": True})())
