@@ -488,6 +488,20 @@ def up_vs_train_before(results: Path) -> str:
     return "\n".join(lines)
 
 
+def up_vs_train_form(form: str) -> Callable[[Path], str]:
+    """A named GAIL-SAC form (`forms/<form>/cells/`) in both topologies, beside `human_share` (the default
+    when the forms were run; `cells/superseded/`), with the Mann–Whitney test of train against up."""
+    def render(results: Path) -> str:
+        g, s = up_groups(results, f"forms/{form}"), superseded_groups(results)
+        rows = [(f"{form}, `{t}`", g[("gail_sac", t)]) for t in ("train", "up", "up1") if ("gail_sac", t) in g]
+        rows += [(f"human_share, `{t}`", s[("gail_sac", t)]) for t in ("train", "up") if ("gail_sac", t) in s]
+        lines = _form_table(rows)
+        lines += ["", f"Two-sided Mann–Whitney on the final returns, `train` against `up` (the stored values): {form} "
+                      f"{mw_text(g[('gail_sac', 'train')]['final'], g[('gail_sac', 'up')]['final'])}."]
+        return "\n".join(lines)
+    return render
+
+
 # --- ablations, effort, chaos: the figures the summaries quote ---
 
 
@@ -829,6 +843,8 @@ def outputs(results: Path) -> list[Output]:
                              "study": study_figures, "beyond": beyond}),
         Output("up-vs-train/README.md", {"topologies": up_vs_train_topologies, "default-form": up_vs_train_default,
                                          "default-before": up_vs_train_before}),
+        *[Output(f"up-vs-train/forms/{p.parent.name}/README.md", {"form": up_vs_train_form(p.parent.name)})
+          for p in sorted((results / "up-vs-train" / "forms").glob("*/README.md"))],
         Output("chaos/README.md", {"chaos": chaos_table}),
         Output("learner-speed/README.md", {"ratios": learner_speed}),
         Output("../docs/method.md", {"study": study_figures}, optional=True),
