@@ -502,6 +502,39 @@ def up_vs_train_form(form: str) -> Callable[[Path], str]:
     return render
 
 
+BEFORE_STEPS = (1_000, 2_000, 3_000, 5_000, 7_500, 10_000)
+
+
+def _at(rows: list[dict], step: int) -> dict:
+    """The evaluation row nearest `step` env steps (an `up` evaluator evaluates at each weights broadcast)."""
+    return min(rows, key=lambda r: abs(r["env_steps"] - step))
+
+
+def _jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def up_vs_train_before_one_loop(results: Path) -> str:
+    """The first `proctor up` runs (before the one loop) beside `proctor train`'s quick cell, at chosen steps."""
+    here = results / "up-vs-train" / "before-one-loop"
+    up0 = _jsonl(here / "up-gail_sac-s0-metrics.jsonl")
+    train = load(results / "active-track" / "quick" / "cells" / "gail_sac-b500-s0.json")["rows"]
+    lines = ["| env steps | up: return (camera losses of 5) | train: return (of 3) |", "|---|---|---|"]
+    for step in BEFORE_STEPS:
+        u, t = _at(up0, step), _at(train, step)
+        lines.append(f"| {n(step)} | {u['return_mean']:.1f} ({u['camera_losses']}) | {t['return_mean']:.1f} ({t['camera_losses']}) |")
+
+    def series(rows, steps):
+        return ", ".join(f"{_at(rows, s)['return_mean']:.1f} ({_at(rows, s)['camera_losses']})" for s in steps)
+
+    up1 = _jsonl(here / "up-gail_sac-s1-metrics.jsonl")
+    ia = _jsonl(here / "up-ia_sac-s0-metrics.jsonl")
+    lines += ["", f"`--seed 1` (`up-gail_sac-s1-metrics.jsonl`) at the same env steps: {series(up1, BEFORE_STEPS)}. "
+                  f"IA-SAC, `--seed 0` (`up-ia_sac-s0-metrics.jsonl`) at 1,000 / 2,000 / 4,000 / 6,000 / 10,000 steps: "
+                  f"{series(ia, (1_000, 2_000, 4_000, 6_000, 10_000))}. The records store no commit (they predate it)."]
+    return "\n".join(lines)
+
+
 # --- ablations, effort, chaos: the figures the summaries quote ---
 
 
@@ -845,6 +878,7 @@ def outputs(results: Path) -> list[Output]:
                                          "default-before": up_vs_train_before}),
         *[Output(f"up-vs-train/forms/{p.parent.name}/README.md", {"form": up_vs_train_form(p.parent.name)})
           for p in sorted((results / "up-vs-train" / "forms").glob("*/README.md"))],
+        Output("up-vs-train/before-one-loop/README.md", {"curves": up_vs_train_before_one_loop}),
         Output("chaos/README.md", {"chaos": chaos_table}),
         Output("learner-speed/README.md", {"ratios": learner_speed}),
         Output("../docs/method.md", {"study": study_figures}, optional=True),
