@@ -769,6 +769,23 @@ def sac_difficulty_summary(results: Path) -> str:
     return "\n".join(lines)
 
 
+OPERATOR_QUALITIES = (("clean", "clean"), ("noise0.1", "noise_std 0.1"), ("delay1", "delay 1 step"))
+
+
+def operator_table(results: Path) -> str:
+    """The scripted GauzeRetrieve operator's success before and after the task was made SurRoL-sized."""
+    here = results / "gauze-retrieve-difficulty"
+    before, after = load(here / "before" / "operator.json"), load(here / "after" / "operator.json")
+    lines = ["| operator | before: success | before: mean steps | after: success | after: mean steps | after, from the "
+             "trigger's step |", "|---|---|---|---|---|---|"]
+    for key, label in OPERATOR_QUALITIES:
+        b, a = before[key], after[key]
+        lines.append(f"| {label} | {b['success_rate']:.2f} | {b['mean_steps_to_success']:.1f} | {a['success_rate']:.2f} | "
+                     f"{a['mean_steps_to_success']:.1f} | {a['success_rate_after_trigger']:.2f} |")
+    lines += ["", f"{after['clean']['episodes']} episodes each (`before/operator.json`, `after/operator.json`; no commit stored)."]
+    return "\n".join(lines)
+
+
 # --- the learner metrics of the reference runs (ablations/notes.md; was reference_metrics.py) ---
 
 REFERENCE_KEYS = ("return_mean", "alpha", "policy/entropy", "q/mean", "disc/accuracy", "disc/d_policy",
@@ -884,7 +901,7 @@ def outputs(results: Path) -> list[Output]:
         Output("../docs/method.md", {"study": study_figures}, optional=True),
         Output("ablations/notes.md", {"reference-metrics": reference_metrics}),
         Output("gauze-retrieve-difficulty/sac_table.md", sac_difficulty_table),
-        Output("gauze-retrieve-difficulty/README.md", {"sac": sac_difficulty_summary}),
+        Output("gauze-retrieve-difficulty/README.md", {"operator": operator_table, "sac": sac_difficulty_summary}),
     ]
     return out
 
