@@ -98,8 +98,17 @@ def _ingest_sender(endpoint: str, prefix: str, actor: str, batches: int, batch: 
     from common.protocol import Keys
     from common.transport import TransportConfig, open_session
 
+    from common.protocol import decode
+
     payloads = _transition_payloads(actor, batches, batch)
+    acked = threading.Event()
+
+    def on_ack(sample) -> None:
+        if decode("ack", sample.payload).get("acks", {}).get(actor, {}).get("seq", -1) >= batches - 1:
+            acked.set()
+
     with open_session(TransportConfig(router=endpoint, prefix=prefix)) as s:
+        s.declare_subscriber(Keys(prefix).ack, on_ack)
         pub = s.declare_publisher(Keys(prefix).transitions(actor), congestion_control=zenoh.CongestionControl.BLOCK,
                                   reliability=zenoh.Reliability.RELIABLE)
         out.put(("ready", actor, 0.0))
@@ -108,7 +117,9 @@ def _ingest_sender(endpoint: str, prefix: str, actor: str, batches: int, batch: 
         for p in payloads:
             pub.put(p)
         out.put(("sent", actor, t0))
-        time.sleep(1.0)
+        # a put returns once queued: closing the session before the learner has the last batch can
+        # drop what is still queued (seen with 8 senders on one loaded host), so wait for its ack
+        acked.wait(120.0)
 
 
 def bench_ingest(endpoint: str, prefix: str, actors: int, batches: int, batch: int, log_dir: Path) -> dict:
