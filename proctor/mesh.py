@@ -800,7 +800,25 @@ def main(argv=None) -> int:
                                 ("trials", int, 30), ("deadline", float, 0.25)):
         benchp.add_argument(f"--{name}", type=kind, default=default)
     benchp.add_argument("--work", required=True)
+    compare = sub.add_parser("compare", help="make a mesh, run the bench across it and on its central host alone "
+                                             "(bench_mesh); print the figures as JSON")
+    compare.add_argument("--hosts", type=int, default=3)
+    compare.add_argument("--actors", type=int, default=8)
+    compare.add_argument("--delay", type=float, default=0.02)
+    compare.add_argument("--loss-percent", type=float, default=1.0)
+    compare.add_argument("--deadline", type=float, default=0.1)
+    compare.add_argument("--work", required=True)
     args = parser.parse_args(argv)
+    if args.cmd == "compare":
+        check_requirements()
+        with Mesh(f"pm{os.getpid() % 100000}", args.hosts, loss_percent=args.loss_percent) as mesh:
+            result = bench_mesh(mesh, args.delay, Path(args.work), actors=args.actors,
+                                batches=max(1, 4000 // args.actors), deadline=args.deadline,
+                                log=lambda m: print(m, file=sys.stderr, flush=True))
+        Path(args.work, "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+        print(json.dumps({"hosts": args.hosts, "delay_ms": 1e3 * args.delay, "loss_percent": args.loss_percent,
+                          **mesh_figures(result)}))
+        return 0
     if args.cmd == "relay":
         lh, lp = args.listen.rsplit(":", 1)
         th, tp = args.to.rsplit(":", 1)
