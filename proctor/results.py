@@ -440,17 +440,19 @@ def mw_text(a, b) -> str:
 def up_vs_train_topologies(results: Path) -> str:
     """SAC, HI-SAC, IA-SAC of `cells/` and the paper's form of `paper-form/cells/` in both topologies."""
     g, paper = up_groups(results), up_groups(results, "paper-form")
-    lines = ["| method | train: final | up: final | train: last 10 | up: last 10 | camera losses after half, "
-             "per seed: train / up | commits |", "|---|---|---|---|---|---|---|"]
+    lines = ["| method | train: final | up: final | train: last 10 | up: last 10 | the topologies agree | camera losses "
+             "after half, per seed: train / up | commits |", "|---|---|---|---|---|---|---|---|"]
     for m, src in (("sac", g), ("hi_sac", g), ("ia_sac", g), ("gail_sac", paper)):
         t, u = src[(m, "train")], src[(m, "up")]
         name = NAMES[m] + (" (the paper's form)" if src is paper else "")
         lines.append(f"| {name} | {ms(t['final'])} | {ms(u['final'])} | {ms(t['last10'])} | {ms(u['last10'])} | "
+                     f"{'yes' if level_with(t['last10'], u['last10']) else 'no'} | "
                      f"{per_seed(t['losses'], 0, ', ')} / {per_seed(u['losses'], 0, ', ')} | "
                      f"{commits(t['records'] + u['records'])} |")
     lines += ["", f"{len(g[('sac', 'train')]['seeds'])} seeds each; `cells/` and `paper-form/cells/`. Last 10: the mean "
                   "of the last 10 evaluations (steps 9,100–10,000); camera losses after half: the evaluation episodes "
-                  "that lost the cube from 5,000 steps on."]
+                  "that lost the cube from 5,000 steps on. The topologies agree when the last-10 means differ by no more "
+                  "than the larger of their two stds (proctor/results.py `level_with`)."]
     return "\n".join(lines)
 
 
@@ -470,7 +472,8 @@ def up_vs_train_default(results: Path) -> str:
     lines = _form_table(rows)
     t, u = g[("gail_sac", "train")], g[("gail_sac", "up")]
     lines += ["", f"Two-sided Mann–Whitney on the final returns, `train` against `up` (scipy.stats.mannwhitneyu, "
-                  f"the stored values): {mw_text(t['final'], u['final'])}."]
+                  f"the stored values): {mw_text(t['final'], u['final'])}. The final means "
+                  f"{'differ by no more' if level_with(t['final'], u['final']) else 'differ by more'} than the larger std."]
     return "\n".join(lines)
 
 
