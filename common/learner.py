@@ -39,8 +39,11 @@ The gradients are not taken by autograd: `common.nets.StackRunner` runs each net
 backward as explicit matmuls into persistent buffers, and the few non-MLP derivatives (squashed
 Gaussian, min of the twins, losses) are written out below. On a small CPU this is what makes a step
 ~2x cheaper than an autograd SAC (no graph, no per-op allocation, no unneeded weight gradients).
-The loss functions below are the definitions; tests check the hand-written gradients against
-autograd on them and on the `nn.Module` networks.
+The loss functions are the definitions (common/methods/, beside each method's autograd update);
+tests check the hand-written gradients against autograd on them and on the `nn.Module` networks.
+`LearnerConfig(backend="autograd")` trains with those updates instead (common/methods/: the losses,
+autograd and torch.optim.Adam), equal to this backend within float rounding over many updates
+(tests/common/test_methods.py).
 
 Actions live in the normalised box [-1, 1]^act_dim. Only torch, numpy and the task spec's names are imported here; the
 Zenoh service shell converts messages to the dict-of-arrays batches `ingest` takes.
@@ -54,12 +57,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
+from common.methods import UPDATES as AUTOGRAD_UPDATES
+# the losses live beside each method's autograd update; the fused backend uses them too (and re-exports them)
+from common.methods.gail_sac import discriminator_loss, gail_imitation_loss, gradient_penalty  # noqa: F401
+from common.methods.ia_sac import bc_loss  # noqa: F401
+from common.methods.sac import alpha_loss, critic_loss, sac_actor_loss, td_target  # noqa: F401
 from common.nets import (LOG_STD_MAX, LOG_STD_MIN, Actor, Discriminator, StackRunner, TwinCritic, attach_grads,
                          polyak_update, squashed_gaussian)
 from common.replay import FIELDS, OPTIONAL_FIELDS, DualReplay
 from common.tasks import GAIL_FORMS, METHODS  # the task spec's names (a light module)
+BACKENDS = ("fused", "autograd")
 REQUIRED_FIELDS = tuple(k for k in FIELDS if k not in OPTIONAL_FIELDS)
 _FLOAT_FIELDS = ("obs", "action", "reward", "next_obs")
 _BOOL_FIELDS = ("terminated", "truncated", "human")
@@ -171,6 +179,11 @@ class LearnerConfig:
     """torch.set_flush_denormal(True) on the thread that calls `update` (and stays set there):
     denormal floats (< 1.2e-38) become 0, which avoids CPU slow paths that make a matmul touching
     them 10-100x slower; with torch_threads=1 all of torch's CPU work runs on that thread"""
+    backend: str = "fused"
+    """how a gradient step takes its gradients: "fused" (the default) runs hand-written backward
+    passes (common.nets.StackRunner) and fused Adam steps; "autograd" runs the method's update in
+    common/methods/ (its loss functions, autograd, torch.optim.Adam): the same losses, equal within
+    float rounding (tests/common/test_methods.py), so a different run to the last bits"""
     device: str = "cpu"
     """torch device of the learner's networks, optimiser state and training batches: cpu, or cuda
     (cuda:N) on a GPU node; weights and checkpoints stay CPU tensors either way"""
@@ -193,6 +206,8 @@ class LearnerConfig:
         if self.omega < 0:
             problems.append(f"omega must be >= 0, got {self.omega}")
         problems += self._variant_problems()
+        if self.backend not in BACKENDS:
+            problems.append(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if not _is_device_name(self.device):
             problems.append(f"device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
         if not self.hidden or min(self.hidden) < 1:
@@ -268,58 +283,6 @@ def learner_device(name: str) -> torch.device:
         raise ValueError(f"LearnerConfig.device is {name!r}, but this machine has "
                          f"{torch.cuda.device_count()} CUDA device(s)")
     return device
-
-
-# --- Loss terms (pure functions, unit-tested against hand computations) ---
-
-
-def td_target(reward, terminated, q_next_min, logp_next, alpha, gamma: float) -> torch.Tensor:
-    """Soft TD target y = r + γ(1 − terminated)(min_i Q̄_i(s', a') − α log π(a'|s')) (Eq. 2)."""
-    not_done = 1.0 - terminated.to(reward.dtype)
-    return reward + gamma * not_done * (q_next_min - alpha * logp_next)
-
-
-def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Σ_i ½·mean_b (Q_i(s_b, a_b) − y_b)² over the critics; q is [n_critics, B], y is [B] (Eq. 3)."""
-    return 0.5 * (q - y).square().mean(-1).sum()
-
-
-def sac_actor_loss(q_pi_min: torch.Tensor, logp_pi: torch.Tensor, alpha) -> torch.Tensor:
-    """mean(α log π(ã|s) − min_i Q_i(s, ã)) (Eq. 4)."""
-    return (alpha * logp_pi - q_pi_min).mean()
-
-
-def alpha_loss(log_alpha: torch.Tensor, logp_pi: torch.Tensor, target_entropy: float) -> torch.Tensor:
-    """−mean(log α · (log π(ã|s) + H̄)), gradient only into log α."""
-    return -(log_alpha * (logp_pi.detach() + target_entropy)).mean()
-
-
-def bc_loss(pi_det: torch.Tensor, action_e: torch.Tensor, omega: float) -> torch.Tensor:
-    """ω · mean_b ||π(s_b) − a_b||² over an R_E batch (Eq. 9, squared L2 summed over action dims)."""
-    return omega * (pi_det - action_e).square().sum(-1).mean()
-
-
-def gail_imitation_loss(logit_pi: torch.Tensor, omega: float) -> torch.Tensor:
-    """−ω · mean log D(s, ã) with D = sigmoid(logit) (Eq. 12); log sigmoid computed stably."""
-    return -omega * F.logsigmoid(logit_pi).mean()
-
-
-def discriminator_loss(logit_human: torch.Tensor, logit_agent: torch.Tensor, smoothing: float = 0.0) -> torch.Tensor:
-    """BCE = −[mean log D(R_E) + mean log(1 − D(R_A))], i.e. Eq. 10 negated (to minimise).
-
-    With label smoothing s the targets are 1 − s (human) and s (agent):
-    mean[(1−s)·softplus(−l_E) + s·softplus(l_E)] + mean[s·softplus(−l_A) + (1−s)·softplus(l_A)].
-    """
-    if smoothing == 0.0:
-        return F.softplus(-logit_human).mean() + F.softplus(logit_agent).mean()
-    s = smoothing
-    return (((1 - s) * F.softplus(-logit_human) + s * F.softplus(logit_human)).mean()
-            + (s * F.softplus(-logit_agent) + (1 - s) * F.softplus(logit_agent)).mean())
-
-
-def gradient_penalty(input_grad: torch.Tensor) -> torch.Tensor:
-    """mean_b (||∇_x logit D(x̂_b)||₂ − 1)² from the input gradients [B, in] at the interpolates."""
-    return (input_grad.norm(dim=-1) - 1.0).square().mean()
 
 
 # --- Batch validation ---
@@ -546,6 +509,11 @@ class Learner:
         self._uploads: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # rows buffer -> (host, device) copies
         self._batches = {src: self._alloc_batch() for src in ("all", "human", "agent")}
         self._build_runners()
+        if cfg.backend == "autograd":  # the method's readable update replaces the two hand-written steps
+            update = AUTOGRAD_UPDATES[self.method](self)
+            self._gradient_step = update.step
+            if self.method == "gail_sac":
+                self._discriminator_step = update.discriminator_step
 
         self.updates = 0  # gradient steps done; also the policy version
         self.disc_updates = 0

@@ -57,7 +57,7 @@ def write_record(path, record: dict, cfg=None) -> None:
 
 #: LearnerConfig fields added after identities were first stored, with the value that is the
 #: learner's behaviour from before they existed: a stored identity without one ran with that value
-LATER_LEARNER_FIELDS = {"backup_entropy": True, "critic_layer_norm": False, "q_target_max": None}
+LATER_LEARNER_FIELDS = {"backup_entropy": True, "critic_layer_norm": False, "q_target_max": None, "backend": "fused"}
 
 
 def stored_identity(record: dict) -> dict | None:

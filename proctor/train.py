@@ -176,7 +176,7 @@ def run_training(cfg: TrainConfig, log=print, stop_at: int | None = None, deadli
         differing = sorted(k for k, v in _comparable(dataclasses.asdict(cfg)).items()
                            if _comparable(state["config"]).get(k) != v)
         if not differing and "identity" in state:  # the same flags, but a default may have changed since
-            was, now = state["identity"]["learner"], identity["learner"]
+            was, now = {"backend": "fused", **state["identity"]["learner"]}, identity["learner"]  # (from before `backend`)
             differing = sorted(f"learner.{k}" for k in now if was.get(k) != now[k])
         if differing:
             raise ValueError(f"{ckpt} belongs to a run with different settings: {differing}; "

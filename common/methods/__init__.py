@@ -1,0 +1,21 @@
+"""Each method's update, written with its loss functions and trained by autograd: one file a method.
+
+- sac.py: plain SAC (Eq. 2-4) and the update every method shares, `SAC.step`;
+- hi_sac.py: HI-SAC, SAC on R = R_A ∪ R_E with the human's actions written over the agent's (Eq. 8);
+- ia_sac.py: IA-SAC, SAC plus behaviour cloning on R_E (Eq. 9);
+- gail_sac.py: GAIL-SAC, SAC plus a discriminator (Eq. 10) and its imitation term (Eq. 12).
+
+`Learner(..., LearnerConfig(backend="autograd"))` trains with these (common/learner.py); its default
+`backend="fused"` computes the same losses with hand-written backward passes (common.nets.StackRunner),
+and tests/common/test_methods.py checks that the two agree over many updates for every method.
+A new method is a new file with a subclass of `SAC` that overrides `imitation_loss`, and an entry here.
+"""
+from __future__ import annotations
+
+from common.methods.gail_sac import GAILSAC
+from common.methods.hi_sac import HISAC
+from common.methods.ia_sac import IASAC
+from common.methods.sac import SAC
+
+#: method name (LearnerConfig.method) -> its autograd update
+UPDATES = {"sac": SAC, "hi_sac": HISAC, "ia_sac": IASAC, "gail_sac": GAILSAC}

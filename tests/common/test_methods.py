@@ -1,0 +1,136 @@
+"""The autograd update (common/methods/, `backend="autograd"`) against the fused one (the default).
+
+Both backends train the same `Learner` state from the same seed: the same replay, the same batches
+(the learner's numpy generator) and the same policy noise (its torch generator), the same Adam. So
+after every update their weights may differ only by float32 rounding of the two ways of writing
+each gradient (hand-written matmuls and closed-form derivatives against autograd's). Measured on
+these small nets: ≤ 6e-8 after 200 updates for every method (it is run for UPDATES_N here), a few float32 ulps at weights of
+magnitude ~0.5 (ulp 6e-8), and it does not grow with the number of updates. Asserted with
+WEIGHT_ATOL = 1e-6, 16x that, and far below what a wrong term leaves: one update with a wrong batch
+or a missing term moves weights by ~2·lr = 6e-4 (Adam's first step is lr·sign(g)), and
+`test_a_wrong_term_is_caught` checks that the comparison sees a change that small.
+"""
+from __future__ import annotations
+
+import argparse
+
+import pytest
+import torch
+
+from common.learner import Learner, LearnerConfig
+from common.methods import UPDATES, SAC
+from tests.common.test_learner import ACT, OBS, transitions
+
+WEIGHT_ATOL = 1e-6  # on every weight, target weight, D weight and log α (see the module docstring)
+METRIC_RTOL = 1e-5  # on every logged loss and statistic of the last update (relative, floor METRIC_ATOL)
+METRIC_ATOL = 1e-6
+UPDATES_N = 100
+TINY = dict(hidden=(32, 32), batch_size=16, learning_starts=0, buffer_capacity=500, seed=3)
+
+
+def learner(method: str, backend: str, **fields) -> Learner:
+    ln = Learner(OBS, ACT, LearnerConfig(method=method, backend=backend, **{**TINY, **fields}))
+    ln.ingest(transitions(300, 0.0 if method == "sac" else 0.3, seed=1))
+    return ln
+
+
+def weights(ln: Learner) -> dict[str, torch.Tensor]:
+    out = {f"{name}.{k}": v for name in ("actor", "critic", "critic_target", "disc")
+           for k, v in getattr(ln, name).state_dict().items()}
+    out["log_alpha"] = ln.log_alpha.detach()
+    return out
+
+
+def max_weight_difference(a: Learner, b: Learner) -> tuple[float, str]:
+    wa, wb = weights(a), weights(b)
+    return max(((wa[k] - wb[k]).abs().max().item(), k) for k in wa)
+
+
+def assert_same_run(a: Learner, b: Learner, ma: dict, mb: dict) -> None:
+    diff, where = max_weight_difference(a, b)
+    assert diff <= WEIGHT_ATOL, f"weights differ by {diff:.3g} at {where}"
+    assert set(ma) == set(mb)
+    for k in ma:
+        assert mb[k] == pytest.approx(ma[k], rel=METRIC_RTOL, abs=METRIC_ATOL), k
+    assert (a.updates, a.disc_updates) == (b.updates, b.disc_updates)
+
+
+@pytest.mark.parametrize("method", ["sac", "hi_sac", "ia_sac", "gail_sac"])
+def test_autograd_matches_fused_over_many_updates(method):
+    """Every method in its default form (GAIL-SAC: share_q_clip), UPDATES_N updates one by one."""
+    a, b = learner(method, "fused"), learner(method, "autograd")
+    assert isinstance(b._gradient_step.__self__, UPDATES[method])  # the autograd update is what trains
+    for _ in range(UPDATES_N):
+        ma, mb = a.update(1), b.update(1)
+    assert_same_run(a, b, ma, mb)
+    if method == "gail_sac":
+        assert a.disc_updates == UPDATES_N and "loss/imitation" in mb
+
+
+#: the study's knobs, each away from its default (and the GAIL-SAC forms that combine them)
+KNOBS = [
+    ("gail_sac", dict(gail_form="paper")),
+    ("gail_sac", dict(disc_action_clip=0.05, gail_action="mean")),
+    ("gail_sac", dict(disc_input_noise=0.1, disc_label_smoothing=0.1, disc_grad_penalty=10.0)),
+    ("gail_sac", dict(gail_states="human", disc_action_clip=0.05)),
+    ("gail_sac", dict(disc_every=3, disc_steps=2, disc_lr=1e-3, disc_min_human=40, human_action_clip=0.1)),
+    ("gail_sac", dict(disc_every_env_steps=7, gail_form="share_layer_norm")),
+    ("ia_sac", dict(backup_entropy=False, q_target_max=0.5, target_entropy=-5.0, human_share=0.3)),
+    ("hi_sac", dict(log_alpha_min=-0.01, log_alpha_max=0.0, critic_layer_norm=True)),
+    ("sac", dict(fixed_alpha=0.3, gamma=0.9, tau=0.1, lr=1e-3)),
+]
+
+
+@pytest.mark.parametrize("method,fields", KNOBS, ids=[f"{m}-{'-'.join(f)}" for m, f in KNOBS])
+def test_autograd_matches_fused_with_the_study_knobs(method, fields):
+    a, b = learner(method, "fused", **fields), learner(method, "autograd", **fields)
+    for _ in range(40):
+        ma, mb = a.update(1), b.update(1)
+    assert_same_run(a, b, ma, mb)
+    if fields.get("q_target_max") is not None:
+        assert ma["q/targets_clipped"] > 0  # the bound was exercised
+
+
+def test_a_wrong_term_is_caught(monkeypatch):
+    """The comparison can fail: the same update with its entropy backup dropped from ŷ is seen."""
+    a = learner("sac", "fused")
+    original = SAC._step
+
+    def without_backup(self, logs):
+        self.cfg.backup_entropy = False  # the autograd learner's own config: the fused one keeps it
+        original(self, logs)
+
+    monkeypatch.setattr(SAC, "_step", without_backup)
+    b = learner("sac", "autograd")
+    a.update(1), b.update(1)
+    assert max_weight_difference(a, b)[0] > 100 * WEIGHT_ATOL
+
+
+def test_backend_is_checked_and_kept_in_checkpoints(tmp_path):
+    with pytest.raises(ValueError, match="backend must be one of"):
+        LearnerConfig(backend="jax")
+    a = learner("gail_sac", "autograd")
+    a.update(5)
+    torch.save(a.state_dict(), tmp_path / "learner.pt")
+    b = Learner.from_state_dict(torch.load(tmp_path / "learner.pt"))  # resumes with its backend, exactly
+    assert b.config.backend == "autograd"
+    ma, mb = a.update(3), b.update(3)
+    assert max_weight_difference(a, b)[0] == 0.0 and ma == mb
+    with pytest.raises(ValueError, match="backend"):  # a fused learner does not take an autograd checkpoint
+        learner("gail_sac", "fused").load_state_dict(torch.load(tmp_path / "learner.pt"))
+
+
+def test_both_entry_points_pass_the_backend():
+    """`proctor train --set backend=autograd` and `proctor learner --set ...` (what `proctor up` runs
+    with PROCTOR_LEARNER_SET) build their learner through LearnerServiceConfig.learner_config."""
+    from proctor.cli import build_parser, train_config_from_args
+    from services.learner.core import LearnerServiceConfig
+    from services.learner.main import add_arguments, config_from_args
+
+    train = train_config_from_args(build_parser().parse_args(["train", "--set", "backend=autograd"]))
+    assert train.serial_config().learner["backend"] == "autograd"
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    service = config_from_args(parser.parse_args(["--set", "backend=autograd"]))
+    assert service.learner_config().backend == "autograd"
+    assert LearnerServiceConfig().learner_config().backend == "fused"  # the default is unchanged
