@@ -46,8 +46,9 @@ BASE_IMAGE = "docker.io/library/python:3.11-slim"
 PROJECT_IMAGES = ("localhost/proctor:latest", "docker.io/library/proctor:latest")
 ROUTER_IMAGES = ("docker.io/eclipse/zenoh:1.10.2", "localhost/eclipse/zenoh:1.10.2")
 INPUTS_LABEL = "org.proctor.test.inputs"
-#: the Debian packages this harness needs (all of Debian 12's main)
-DEBIAN_PACKAGES = ("podman", "runc", "docker-compose", "debootstrap")
+#: the Debian packages this harness needs (all of Debian 12's main); the dnsname CNI plugin gives
+#: podman's bridge networks (Debian's podman 4.3 uses CNI) the service-name DNS compose relies on
+DEBIAN_PACKAGES = ("podman", "runc", "docker-compose", "debootstrap", "golang-github-containernetworking-plugin-dnsname")
 BASE_PACKAGES = ("python3", "python3-venv", "python3-pip", "ca-certificates")
 #: the recipe of the base stand-in: bump when make_base changes what it does
 BASE_RECIPE = "debootstrap-minbase-v1"
@@ -65,7 +66,10 @@ runtime = "runc"
 def missing_packages() -> list[str]:
     """The Debian packages of DEBIAN_PACKAGES whose commands are not on PATH."""
     commands = {"podman": "podman", "runc": "runc", "docker-compose": "docker-compose", "debootstrap": "debootstrap"}
-    return [pkg for pkg, cmd in commands.items() if shutil.which(cmd) is None and not Path(f"/usr/sbin/{cmd}").exists()]
+    missing = [pkg for pkg, cmd in commands.items() if shutil.which(cmd) is None and not Path(f"/usr/sbin/{cmd}").exists()]
+    if not any(Path(d, "dnsname").exists() for d in ("/usr/lib/cni", "/usr/libexec/cni", "/opt/cni/bin")):
+        missing.append("golang-github-containernetworking-plugin-dnsname")
+    return missing
 
 
 def require_engine() -> None:
@@ -216,8 +220,16 @@ def make_base(force: bool = False) -> dict:
     STATE_DIR.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=STATE_DIR, prefix="rootfs-") as tmp:
         rootfs = Path(tmp) / "rootfs"
-        subprocess.run(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", suite,
-                        str(rootfs), mirror], check=True, capture_output=True, timeout=1200)
+        try:
+            out = subprocess.run(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", suite,
+                                  str(rootfs), mirror], capture_output=True, text=True, timeout=1200)
+        finally:  # a failed debootstrap leaves its mounts behind
+            for sub in ("dev/pts", "proc", "sys"):
+                if os.path.ismount(rootfs / sub):
+                    subprocess.run(["umount", "-l", str(rootfs / sub)], check=False)
+        if out.returncode != 0:
+            raise RuntimeError(f"debootstrap {suite} {mirror} exited {out.returncode}: {out.stderr[-2000:]}"
+                               f"{out.stdout[-2000:]}")
         # what the official image has and Debian's python3 lacks: `python` and `pip` on PATH, and
         # pip allowed to install into the system (no PEP 668 marker)
         for name, target in (("python", "/usr/bin/python3"), ("pip", "/usr/bin/pip3")):
@@ -290,12 +302,33 @@ def pip_mounts() -> list[tuple[str, str]]:
         for value in settings.get(key, "").split():
             path = value[len("file://"):] if value.startswith("file://") else value
             if path.startswith("/") and Path(path).exists():
-                mounts[path] = path
+                top = local_index_root(Path(path)) if "index" in key else Path(path)
+                mounts[str(top)] = str(top)
+    for path in list(mounts):  # a directory's symlinks may point out of it
+        if Path(path).is_dir():
+            for link in (p for p in Path(path).rglob("*") if p.is_symlink()):
+                target = str(link.resolve().parent)
+                if not any(target == m or target.startswith(m + "/") for m in mounts):
+                    mounts[target] = target
+    for path in sorted(mounts, key=len):  # no mount inside another
+        if any(path.startswith(m + "/") for m in mounts if m != path):
+            del mounts[path]
     conf = STATE_DIR / "pip.conf"
     STATE_DIR.mkdir(parents=True, exist_ok=True)
     keep = {k: v for k, v in settings.items() if k not in ("disable-pip-version-check",)}
     conf.write_text("[global]\n" + "".join(f"{k} = {v}\n" for k, v in sorted(keep.items())))
     return [(str(conf), "/etc/pip.conf"), *sorted(mounts.items())]
+
+
+def local_index_root(index: Path) -> Path:
+    """The directory holding a file:// simple index and every file its pages link to (pages often
+    link up and out, `../../files/x.whl`): the common ancestor of the index and its links' targets."""
+    paths = [index.resolve()]
+    for page in index.glob("*/index.html"):
+        for href in re.findall(r'href="([^"#]+)', page.read_text(errors="replace")):
+            if "://" not in href:
+                paths.append((page.parent / href).resolve())
+    return Path(os.path.commonpath([str(p) for p in paths]))
 
 
 def project_inputs() -> str:
@@ -320,7 +353,7 @@ def make_project_image(force: bool = False) -> dict:
             else:
                 shutil.copy2(src, context / source)
         volumes = [arg for host, guest in pip_mounts() for arg in ("-v", f"{host}:{guest}:ro")]
-        out = podman("build", "--network", "host", *volumes, "--label", f"{INPUTS_LABEL}={inputs}",
+        out = podman("build", "--network", "host", *(["--no-cache"] if force else []), *volumes, "--label", f"{INPUTS_LABEL}={inputs}",
                      "-t", PROJECT_IMAGES[0], "-f", str(context / "Dockerfile"), str(context), check=False, timeout=3000)
         if out.returncode != 0:
             raise RuntimeError(f"podman build of the Dockerfile failed: {out.stdout.decode(errors='replace')[-4000:]}"
@@ -342,7 +375,7 @@ def make_router_image(force: bool = False) -> dict:
     if not force and all(image_label(i) == inputs for i in ROUTER_IMAGES):
         return {"image": ROUTER_IMAGES[0], "built": False, "seconds": 0.0}
     t0 = time.monotonic()
-    podman("build", "--build-arg", f"PROCTOR_IMAGE={PROJECT_IMAGES[1]}", "--label", f"{INPUTS_LABEL}={inputs}",
+    podman("build", *(["--no-cache"] if force else []), "--build-arg", f"PROCTOR_IMAGE={PROJECT_IMAGES[1]}", "--label", f"{INPUTS_LABEL}={inputs}",
            "--label", "org.proctor.test.stand-in=eclipse/zenoh:1.10.2 running proctor router",
            "-t", ROUTER_IMAGES[0], "-f", str(STAND_INS / "zenoh" / "Containerfile"), str(STAND_INS / "zenoh"),
            timeout=600)

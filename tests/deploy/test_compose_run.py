@@ -46,7 +46,7 @@ def images():
 
 
 def proctor_cmd() -> list[str]:
-    return [sys.executable, "-m", "services.run"]
+    return [sys.executable, "-m", "proctor.cli"]
 
 
 def host_env(**extra) -> dict[str, str]:

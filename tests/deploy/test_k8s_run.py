@@ -73,7 +73,7 @@ def overlay(tmp_path: Path, base: Path, steps: int) -> Path:
     """A kustomize overlay of a copy of `base` (with fresh secrets) that only sets PROCTOR_STEPS."""
     k8s = tmp_path / "k8s"
     shutil.copytree(base, k8s)
-    subprocess.run([sys.executable, "-m", "services.run", "secure", "init", "--dir", str(k8s / "secrets")], cwd=ROOT,
+    subprocess.run([sys.executable, "-m", "proctor.cli", "secure", "init", "--dir", str(k8s / "secrets")], cwd=ROOT,
                    env=host_env(), check=True, capture_output=True, timeout=120)
     test = tmp_path / "test-overlay"
     test.mkdir()
@@ -102,7 +102,7 @@ def test_k8s_manifests_run_for_real(images, tmp_path):
             run.start(pods[name])
         c = {p: f"{run.name}-{p}-{pods[p]['spec']['containers'][0]['name']}" for p in pods}
         watch_env = host_env(PROCTOR_ZENOH_USER="watcher", PROCTOR_ZENOH_PASSWORD_FILE=str(secrets / "watcher.password"))
-        watch = subprocess.Popen([sys.executable, "-m", "services.run", "watch", "--router", f"tcp/{address}:7447", "--once",
+        watch = subprocess.Popen([sys.executable, "-m", "proctor.cli", "watch", "--router", f"tcp/{address}:7447", "--once",
                                   "--json", "--timeout", "600"], cwd=ROOT, env=watch_env, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
         dashboard = run.address(c["dashboard-pod"])
