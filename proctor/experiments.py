@@ -372,6 +372,22 @@ def _table_lines(name: str, profile_name: str, profile: Profile, records: list[d
     return lines
 
 
+CSV_FIELDS = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return", "best_success_rate",
+              "camera_losses_after_half", "train_camera_losses", "interventions", "demo_steps", "steps_to_threshold",
+              "env_steps_per_s"]
+
+
+def cells_csv(records: list[dict]) -> str:
+    """`cells.csv`: one row per finished cell (its summary, with steps to the task's threshold)."""
+    import io
+
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(r["summary"] for r in records)
+    return f.getvalue()
+
+
 def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     """CSV, markdown table and plots of the finished cells of an experiment."""
     from common import plots
@@ -381,15 +397,8 @@ def aggregate(name: str, profile_name: str, results: str = "results") -> dict:
     (out_dir / "cells").mkdir(parents=True, exist_ok=True)
     records = experiment_records(out_dir, profile.task)
     expected = len(cells(profile))
-    rows = [r["summary"] for r in records]
-    if rows:
-        with (out_dir / "cells.csv").open("w", newline="") as f:
-            fields = ["cell", "method", "budget", "seed", "steps", "final_return", "best_return",
-                      "best_success_rate", "camera_losses_after_half", "train_camera_losses", "interventions",
-                      "demo_steps", "steps_to_threshold", "env_steps_per_s"]
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
+    if records:
+        (out_dir / "cells.csv").write_text(cells_csv(records), newline="")
     groups = group_cells(records)
     (out_dir / "table.md").write_text("\n".join(_table_lines(name, profile_name, profile, records, groups)) + "\n")
     if records and profile.task == "active_track":

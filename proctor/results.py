@@ -862,6 +862,21 @@ class Output:
         return callable(self.render)
 
 
+def _csv(name: str, profile: str) -> Callable[[Path], str]:
+    def render(results: Path) -> str:
+        from proctor.experiments import cells_csv
+
+        task = "active_track" if name == "active-track" else "gauze_retrieve"
+        return cells_csv(experiment_records(results / name / profile, task))
+    return render
+
+
+def read(path: Path) -> str:
+    """A file's text as stored (a CSV's \\r\\n kept)."""
+    with open(path, newline="") as f:
+        return f.read()
+
+
 def _grid(name: str, profile: str, kept: str | None = None) -> Callable[[Path], str]:
     return lambda results: grid_table(name, profile, str(results), kept=(kept, profile) if kept else None)
 
@@ -887,6 +902,8 @@ def outputs(results: Path) -> list[Output]:
            if (results / name / profile / "cells").is_dir()]
     out += [Output(f"{name}/before-one-loop/table.md", _grid(name, "full", "before-one-loop"))
             for name in ("active-track", "gauze-retrieve")]
+    out += [Output(f"{d}/cells.csv", _csv(*d.split("/"))) for d in sorted({o.path.rsplit("/", 1)[0] for o in out})
+            if (results / d / "cells.csv").exists()]
     out += [Output("ablations/README.md", _ablations), Output("up-vs-train/table.md", _up_table(None))]
     out += [Output(f"up-vs-train/forms/{p.name}/table.md", _up_table(p.name))
             for p in sorted((results / "up-vs-train" / "forms").iterdir()) if (p / "cells").is_dir()]
@@ -925,12 +942,12 @@ def build(results: Path) -> dict[Path, str]:
     out = {}
     for o in outputs(results):
         path = results / o.path
-        if o.optional and not (path.exists() and all(BEGIN.format(k) in path.read_text() for k in o.render)):
+        if o.optional and not (path.exists() and all(BEGIN.format(k) in read(path) for k in o.render)):
             continue
         if o.whole:
             out[path] = o.render(results)
         else:
-            out[path] = replace_blocks(path.read_text(), {k: f(results) for k, f in o.render.items()}, str(path))
+            out[path] = replace_blocks(read(path), {k: f(results) for k, f in o.render.items()}, str(path))
     return out
 
 
@@ -938,7 +955,7 @@ def check(results: Path) -> list[str]:
     """A unified diff per generated file whose committed text differs from what the records give."""
     diffs = []
     for path, text in build(results).items():
-        old = path.read_text() if path.exists() else ""
+        old = read(path) if path.exists() else ""
         if old != text:
             diffs.append("".join(difflib.unified_diff(old.splitlines(True), text.splitlines(True),
                                                       f"{path} (committed)", f"{path} (from the records)")))
@@ -978,8 +995,8 @@ def _run(results: Path, args) -> int:
         redraw_plots(results)
     written = 0
     for path, text in build(results).items():
-        if not path.exists() or path.read_text() != text:
-            path.write_text(text)
+        if not path.exists() or read(path) != text:
+            path.write_text(text, newline="")
             written += 1
             print(f"[results] wrote {path}")
     print(f"[results] {written} file(s) rewritten, {len(outputs(results)) - written} unchanged")
