@@ -936,11 +936,14 @@ def replace_blocks(text: str, blocks: dict[str, str], where: str = "") -> str:
     return text
 
 
-def build(results: Path) -> dict[Path, str]:
-    """Every generated file's text as the records give it (path -> text)."""
+def build(results: Path, only: set[str] | None = None) -> dict[Path, str]:
+    """Every generated file's text as the records give it (path -> text); `only`: just these paths
+    (relative to `results`)."""
     results = Path(results)
     out = {}
     for o in outputs(results):
+        if only is not None and o.path not in only:
+            continue
         path = results / o.path
         if o.optional and not (path.exists() and all(BEGIN.format(k) in read(path) for k in o.render)):
             continue

@@ -167,9 +167,10 @@ def test_a_doc_outside_results_gets_the_study_block_only_where_it_has_the_marker
     doc = copy.parent / "docs" / "method.md"
     doc.parent.mkdir(exist_ok=True)
     doc.write_text("prose without markers\n")
-    assert doc.resolve() not in {p.resolve() for p in R.build(copy)}
+    only = {"../docs/method.md"}
+    assert R.build(copy, only) == {}
     doc.write_text(f"prose\n{R.BEGIN.format('study')}\nstale\n{R.END}\nmore prose\n")
-    built = {p.resolve(): text for p, text in R.build(copy).items()}
+    built = {p.resolve(): text for p, text in R.build(copy, only).items()}
     text = built[doc.resolve()]
     assert text.startswith("prose\n") and text.endswith(f"{R.END}\nmore prose\n") and "stale" not in text
     assert "| `share_q_clip` (default) |" in text
