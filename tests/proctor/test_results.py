@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from proctor import results as R
+from proctor.results import claims as C, figures as F, tables as T
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
@@ -87,41 +88,41 @@ def test_a_new_record_changes_the_grids_table(copy):
 
 
 def test_the_monotone_rule():
-    assert R.strictly_increasing([0.31, 0.62, 0.75])
-    assert not R.strictly_increasing([0.92, 0.95, 0.92])
-    assert not R.strictly_increasing([0.75, 0.72, 0.99])
-    assert not R.strictly_increasing([1.0, 1.0, 1.0])
+    assert F.strictly_increasing([0.31, 0.62, 0.75])
+    assert not F.strictly_increasing([0.92, 0.95, 0.92])
+    assert not F.strictly_increasing([0.75, 0.72, 0.99])
+    assert not F.strictly_increasing([1.0, 1.0, 1.0])
 
 
 def _gauze(best, kept, to09):
     """Synthetic GauzeRetrieve figures: method -> per-budget (best, kept, steps) lists of 3 seeds."""
     f = {"sac": []}
-    for m in R.HUMAN:
-        for i, b in enumerate(R.GR_BUDGETS):
+    for m in F.HUMAN:
+        for i, b in enumerate(F.GR_BUDGETS):
             f[(m, b)] = {"best": [best[m][i]] * 3, "kept": [kept[m][i]] * 3, "to09": [to09[m][i]] * 3, "records": []}
     return f
 
 
 def test_claim_9_is_judged_on_retention_when_the_best_success_saturates():
-    ones = {m: [1.0, 1.0, 1.0] for m in R.HUMAN}
-    steps = {m: [3000.0] * 3 for m in R.HUMAN}
-    rising = {m: [0.3, 0.6, 0.9] for m in R.HUMAN}
-    assert R._rule9(_gauze(ones, rising, steps))[0] == "yes"
+    ones = {m: [1.0, 1.0, 1.0] for m in F.HUMAN}
+    steps = {m: [3000.0] * 3 for m in F.HUMAN}
+    rising = {m: [0.3, 0.6, 0.9] for m in F.HUMAN}
+    assert C._rule9(_gauze(ones, rising, steps))[0] == "yes"
     mixed = dict(rising, gail_sac=[0.92, 0.95, 0.92])
-    word, why = R._rule9(_gauze(ones, mixed, steps))
+    word, why = C._rule9(_gauze(ones, mixed, steps))
     assert word == "partly" and "GAIL-SAC no (0.92 → 0.95 → 0.92)" in why
-    assert R._rule9(_gauze({m: [0.2, 0.5, 0.8] for m in R.HUMAN}, mixed, steps))[0] == "yes"
-    flat = {m: [0.5, 0.5, 0.5] for m in R.HUMAN}
-    assert R._rule9(_gauze(ones, flat, steps))[0] == "no"
+    assert C._rule9(_gauze({m: [0.2, 0.5, 0.8] for m in F.HUMAN}, mixed, steps))[0] == "yes"
+    flat = {m: [0.5, 0.5, 0.5] for m in F.HUMAN}
+    assert C._rule9(_gauze(ones, flat, steps))[0] == "no"
 
 
 def test_claim_10_needs_the_best_retention_at_every_budget_for_a_yes():
-    ones = {m: [1.0] * 3 for m in R.HUMAN}
+    ones = {m: [1.0] * 3 for m in F.HUMAN}
     steps = {"gail_sac": [3000.0] * 3, "ia_sac": [6000.0] * 3, "hi_sac": [7000.0] * 3}
     kept = {"gail_sac": [0.80, 0.95, 0.99], "ia_sac": [0.75, 0.70, 0.80], "hi_sac": [0.3, 0.6, 0.7]}
-    assert R._rule10(_gauze(ones, kept, steps))[0] == "yes"
+    assert C._rule10(_gauze(ones, kept, steps))[0] == "yes"
     kept["ia_sac"] = [0.75, 0.70, 0.999]
-    word, why = R._rule10(_gauze(ones, kept, steps))
+    word, why = C._rule10(_gauze(ones, kept, steps))
     assert word == "partly" and "at 2,000 it keeps the skill less well" in why and "(2.0× fewer steps" in why
 
 
@@ -131,20 +132,20 @@ def test_claim_3_level_within_the_spread_is_partly():
 
     level = at({"sac": [150, 155, 160], "hi_sac": [170, 172, 174], "ia_sac": [186.5, 186.0, 187.3],
                 "gail_sac": [186.7, 185.0, 186.1]})
-    assert R._rule3(level)[0] == "partly"
+    assert C._rule3(level)[0] == "partly"
     ahead = at({"sac": [150, 155, 160], "hi_sac": [170, 172, 174], "ia_sac": [180, 181, 182],
                 "gail_sac": [186.7, 186.5, 186.1]})
-    assert R._rule3(ahead)[0] == "yes"
+    assert C._rule3(ahead)[0] == "yes"
     behind = at({"sac": [150, 155, 160], "hi_sac": [170, 172, 174], "ia_sac": [186, 187, 188],
                  "gail_sac": [170, 171, 172]})
-    assert R._rule3(behind)[0] == "no"
+    assert C._rule3(behind)[0] == "no"
 
 
 def test_mann_whitney_is_computed_on_the_values_given():
-    assert R.mann_whitney([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]) == (0.0, pytest.approx(0.1))
+    assert T.mann_whitney([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]) == (0.0, pytest.approx(0.1))
     # rounding ties values the stored ones do not tie, which changes the test
     a, b = [180.04, 181.0], [180.01, 182.0]
-    assert R.mann_whitney(a, b) != R.mann_whitney([round(x, 1) for x in a], [round(x, 1) for x in b])
+    assert T.mann_whitney(a, b) != T.mann_whitney([round(x, 1) for x in a], [round(x, 1) for x in b])
 
 
 def test_every_generated_table_names_its_commits():
@@ -157,9 +158,9 @@ def test_every_generated_table_names_its_commits():
 
 
 def test_number_formatting():
-    assert R.n(4400.0) == "4,400" and R.n(math.nan) == "never" and R.n(0.915, 2) == "0.92"
-    assert R.ms([1.0, 3.0]) == "2.0 ± 1.0"
-    assert R.span([3000.0, 3000.0]) == "3,000" and R.span([3000.0, 32000.0]) == "3,000–32,000"
+    assert F.n(4400.0) == "4,400" and F.n(math.nan) == "never" and F.n(0.915, 2) == "0.92"
+    assert F.ms([1.0, 3.0]) == "2.0 ± 1.0"
+    assert F.span([3000.0, 3000.0]) == "3,000" and F.span([3000.0, 32000.0]) == "3,000–32,000"
 
 
 
