@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=cmd_experiment)
 
     res = sub.add_parser("results", help="rebuild every table under results/ from the records; --check: fail with "
-                                         "a diff where a committed table differs (proctor/results.py)")
+                                         "a diff where a committed table differs (proctor/results/)")
     from proctor.results import add_arguments as results_arguments, main as results_main
 
     results_arguments(res)

@@ -153,7 +153,7 @@ def active_track_claims(results: Path) -> str:
     full = [r for m in METHODS for r in f[m]["records"]]
     lines += ["", f"Cells: `active-track/full/cells/` ({len(full)} of 12; commits {commits(full)}); the paper's form: "
                   f"`ablations/cells/paper-active_track-s*.json` (commits {commits(p['records'])}). Last-10: the mean "
-                  "of the last 10 evaluations (steps 9,100–10,000).", "", "Verdict rules (proctor/results.py):", ""]
+                  "of the last 10 evaluations (steps 9,100–10,000).", "", "Verdict rules (proctor/results/claims.py):", ""]
     lines += [f"{r.name}. {r.text}." for r in RULES_AT]
     return "\n".join(lines)
 
@@ -273,6 +273,6 @@ def gauze_claims(results: Path) -> str:
     allrecs = sac + human
     lines += ["", f"Cells: `gauze-retrieve/full/cells/` ({len(allrecs)} of 30; commits {commits(allrecs)}). Mean "
                   "success after half: the mean success rate of the evaluations after 20,000 steps.", "",
-              "Verdict rules (proctor/results.py):", ""]
+              "Verdict rules (proctor/results/claims.py):", ""]
     lines += [f"{r.name}. {r.text}." for r in RULES_GR]
     return "\n".join(lines)

@@ -69,7 +69,7 @@ def up_vs_train_topologies(results: Path) -> str:
     lines += ["", f"{len(g[('sac', 'train')]['seeds'])} seeds each; `cells/` and `paper-form/cells/`. Last 10: the mean "
                   "of the last 10 evaluations (steps 9,100–10,000); camera losses after half: the evaluation episodes "
                   "that lost the cube from 5,000 steps on. The topologies agree when the last-10 means differ by no more "
-                  "than the larger of their two stds (proctor/results.py `level_with`)."]
+                  "than the larger of their two stds (proctor/results/figures.py `level_with`)."]
     return "\n".join(lines)
 
 
