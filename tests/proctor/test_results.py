@@ -1,4 +1,4 @@
-"""`proctor results`: the tables under results/ are what the records give (proctor/results.py)."""
+"""`proctor results`: the tables under results/ are what the records give (proctor/results/)."""
 import math
 import re
 import shutil
