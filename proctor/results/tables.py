@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from proctor.experiments import EFFORT_AFTER, steps_to_threshold
+from proctor.experiments import EFFORT_AFTER, effort_met, steps_to_threshold
 from proctor.results.claims import active_track_figures, gauze_figures
 from proctor.results.figures import (BEGIN, END, GR_BUDGETS, HUMAN, METHODS, NAMES, SEEDS, arrow, commits, first_at,
                                      grid, last10, level_with, load, losses_after, ms, n, per_seed, span)
@@ -257,11 +257,11 @@ def beyond(results: Path) -> str:
     e = effort_figures(results)
     budgets = sorted({b for _, b in e})
     at = grid(results, "active-track", "effort")
-    at_lines = []
+    at_lines, every = [], []
     for m in ("gail_sac", "ia_sac"):
-        ok = [sum(all(row["camera_losses"] == 0 for row in r["rows"] if row["env_steps"] > EFFORT_AFTER) for r in at[(m, b)])
-              for b in sorted(b for mm, b in at if mm == m)]
-        at_lines.append(f"{NAMES[m]} on {min(ok)}–{max(ok)} of 3 seeds")
+        ok = {b: sum(effort_met("active_track", r["rows"]) for r in at[(m, b)]) for b in sorted(b for mm, b in at if mm == m)}
+        at_lines.append(f"{NAMES[m]} on {span(list(ok.values()))} of 3 seeds")
+        every += [f"{NAMES[m]} at {n(b)}" for b, k in ok.items() if k == len(at[(m, b)])]
     at_human = [r["summary"]["interventions"] + r["summary"]["demo_steps"] for recs in at.values() for r in recs]
     at_means = [np.mean([r["summary"]["interventions"] + r["summary"]["demo_steps"] for r in recs]) for recs in at.values()]
     lines = [
@@ -273,8 +273,9 @@ def beyond(results: Path) -> str:
            f"{per_seed(g[('gail_sac', 'up1')]['final'], 1, ', ')}." if ("gail_sac", "up1") in g else ""),
         f"- `ablations/`: {a['variants']} variants beside the paper form and IA-SAC, {a['rows']} rows in all, "
         f"{a['full']} of them with 3 seeds on both tasks ({a['cells']} cells; commits {a['commits']}).",
-        f"- `active-track/effort/` ({sum(len(v) for v in at.values())} cells): no camera loss after {n(EFFORT_AFTER)} steps "
-        f"on every seed at no budget from {n(min(b for _, b in at))} to {n(max(b for _, b in at))}: per budget, "
+        f"- `active-track/effort/` ({sum(len(v) for v in at.values())} cells, budgets {n(min(b for _, b in at))} to "
+        f"{n(max(b for _, b in at))}): no camera loss after {n(EFFORT_AFTER)} steps on every seed "
+        f"{'for ' + ', '.join(every) if every else 'at no budget'}; per budget, "
         + ", ".join(at_lines) + f"; the runs used {n(min(at_human))}–{n(max(at_human))} human steps (per-budget means "
         f"{n(min(at_means))}–{n(max(at_means))}; commits {commits([r for v in at.values() for r in v])}).",
         f"- `gauze-retrieve/effort/` ({sum(len(v['seeds']) for v in e.values())} of 36 cells): mean success after half "
@@ -456,7 +457,7 @@ def learner_speed(results: Path) -> str:
     sb3 = [d["steps_per_s"][mode]["sb3_sac"] for _, d in runs for mode in ("ftz", "ieee")]
     lines += ["", "Ratios by CPU time (the runs that have them, ftz): SAC "
               + ", ".join(f"{c['ours_sac']:.2f}" for c in cpu) + "; GAIL-SAC " + ", ".join(f"{c['ours_gail_sac']:.2f}" for c in cpu)
-              + f". Stable-baselines3's own rate over these runs: {min(sb3):.1f}–{max(sb3):.1f} steps/s (the machine's "
+              + f". Stable-baselines3's own rate over these runs (ftz and ieee): {min(sb3):.1f}–{max(sb3):.1f} steps/s (the machine's "
               "load), which is why only in-process ratios are compared. The bench JSON stores no commit: the commands "
               "above name the code of the before and after runs."]
     return "\n".join(lines)
