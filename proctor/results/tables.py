@@ -172,17 +172,23 @@ def ablation_counts(results: Path) -> dict:
             "known": len(VARIANTS), "commits": commits(cells)}
 
 
+def default_form() -> str:
+    """GAIL-SAC's default form in this code (`LearnerConfig.gail_form`)."""
+    from common.learner import LearnerConfig
+
+    return LearnerConfig().gail_form
+
+
 STUDY_ROWS = ("paper", "human_share", "share_q_clip", "share_mean_action", "ia_sac")
 
 
 def study_figures(results: Path) -> str:
     """The study's figures the docs quote: a few rows of ablations/README.md's tables."""
-    from common.learner import LearnerConfig
     from proctor.ablations import fmt, group_figures, load_cells
 
     records = load_cells(results / "ablations")
     g = group_figures(records)
-    default = LearnerConfig().gail_form
+    default = default_form()
     lines = ["| form | ActiveTrack final return | env steps to return ≥ 160, per seed | camera losses after half (per run) | "
              "GauzeRetrieve mean success after half (per seed) | commits |", "|---|---|---|---|---|---|"]
     for v in STUDY_ROWS:
@@ -265,7 +271,7 @@ def beyond(results: Path) -> str:
     at_human = [r["summary"]["interventions"] + r["summary"]["demo_steps"] for recs in at.values() for r in recs]
     at_means = [np.mean([r["summary"]["interventions"] + r["summary"]["demo_steps"] for r in recs]) for recs in at.values()]
     lines = [
-        f"- `up-vs-train/`: default GAIL-SAC (`share_q_clip`), {len(t['seeds'])} seeds: final return "
+        f"- `up-vs-train/`: default GAIL-SAC (`{default_form()}`), {len(t['seeds'])} seeds: final return "
         f"{ms(t['final'])} in `train`, {ms(u['final'])} in `up` (two-sided Mann–Whitney on the stored finals: "
         f"{mw_text(t['final'], u['final'])}); camera losses after half per seed: `train` {per_seed(t['losses'], 0, ', ')}, "
         f"`up` {per_seed(u['losses'], 0, ', ')} (commits {commits(t['records'] + u['records'])})."
@@ -319,7 +325,7 @@ def summary(results: Path) -> str:
         f"- **ActiveTrack** (`active-track/full/`, 4 methods × 3 seeds, 10,000 steps, budget 500; commits "
         f"{commits([r for m in METHODS for r in f[m]['records']])}): final return "
         + ", ".join(f"{NAMES[m]} {ms(f[m]['final'])}" for m in METHODS)
-        + " (GAIL-SAC: the default form, `share_q_clip`); return ≥ 160 first after "
+        + f" (GAIL-SAC: the default form, `{default_form()}`); return ≥ 160 first after "
         + " / ".join(n(np.nanmean(f[m]["to160"])) for m in METHODS)
         + f" steps; camera losses after half for GAIL-SAC: {per_seed(f['gail_sac']['losses'], 0, ', ')}. The paper's "
         f"form exactly (`--gail-form paper`): {ms(f['paper']['final'])}, finals {per_seed(f['paper']['final'], 1, ', ')}.",
