@@ -9,7 +9,7 @@ import numpy as np
 
 from proctor.experiments import steps_to_threshold
 from proctor.results.figures import (GR_BUDGETS, HUMAN, METHODS, NAMES, SEEDS, Rule, arrow, commits, first_at, grid,
-                                     last10, late_std, level_with, ms, n, paper_form, per_seed, span, strictly_increasing)
+                                     last10, late_std, level_with, ms, n, paper_form, per_seed, protocol, seeds_text, span, strictly_increasing)
 
 
 # --- ActiveTrack claims (1-7) ---
@@ -136,7 +136,8 @@ def active_track_claims(results: Path) -> str:
          f"final return GAIL-SAC {per_seed(f['gail_sac']['final'])} ({ms(f['gail_sac']['final'])}), "
          + ", ".join(f"{NAMES[m]} {ms(f[m]['final'])}" for m in ("ia_sac", "hi_sac", "sac")), None),
         ("GAIL-SAC never loses the object in evaluation after 5,000 steps",
-         "evaluation episodes lost after half (5 per evaluation): GAIL-SAC " + per_seed(f["gail_sac"]["losses"], 0), None),
+         f"evaluation episodes lost after half ({protocol('active-track')[0].eval_episodes} per evaluation): GAIL-SAC "
+         + per_seed(f["gail_sac"]["losses"], 0), None),
         ("IA-SAC and HI-SAC lose it 0–30 times, IA-SAC slightly fewer",
          f"IA-SAC {per_seed(f['ia_sac']['losses'], 0)}, HI-SAC {per_seed(f['hi_sac']['losses'], 0)}", "—"),
         ("SAC loses it most often", f"SAC {per_seed(f['sac']['losses'], 0)}", None),
@@ -151,7 +152,7 @@ def active_track_claims(results: Path) -> str:
             (paper_text + "; " if paper_text else "") + verdict(rule, f, "paper"))
         lines.append(f"| {i} | {claim} | {figures} | {verdict(rule, f)} | {paper_cell} |")
     full = [r for m in METHODS for r in f[m]["records"]]
-    lines += ["", f"Cells: `active-track/full/cells/` ({len(full)} of 12; commits {commits(full)}); the paper's form: "
+    lines += ["", f"Cells: `active-track/full/cells/` ({len(full)} of {protocol('active-track')[1]}; commits {commits(full)}); the paper's form: "
                   f"`ablations/cells/paper-active_track-s*.json` (commits {commits(p['records'])}). Last-10: the mean "
                   "of the last 10 evaluations (steps 9,100–10,000).", "", "Verdict rules (proctor/results/claims.py):", ""]
     lines += [f"{r.name}. {r.text}." for r in RULES_AT]
@@ -234,6 +235,7 @@ RULES_GR = [
 
 def gauze_claims(results: Path) -> str:
     f = gauze_figures(results)
+    prof, size = protocol("gauze-retrieve")
     sac = f["sac"]
     parts = []
     for r in sac:
@@ -257,13 +259,14 @@ def gauze_claims(results: Path) -> str:
                       if any(r.get("final_policy") for b in GR_BUDGETS for r in f[(m, b)]["records"]))
     rows = [
         ("SAC cannot learn the task within 40,000 steps (success 0)",
-         "best success over 40 evaluations of 100 episodes: " + "; ".join(parts)
+         f"best success over {prof.steps // prof.eval_every} evaluations of {prof.eval_episodes} episodes: " + "; ".join(parts)
          + f". The human-guided cells first score 1.00 at {n(min(first1))}–{n(max(first1))} steps", RULES_GR[0]),
         ("For every human method, more interventions (1,000 → 1,500 → 2,000) give better success",
-         f"{len(human)} human-guided cells, 3 seeds each; the best success is 1.00 in {ones} of them. Mean success "
+         f"{len(human)} human-guided cells, {seeds_text([f[(m, b)]['records'] for m in HUMAN for b in GR_BUDGETS])}; the best "
+         f"success is 1.00 in {ones} of them. Mean success "
          f"after half (the interventions are over by then): {kept}. GAIL-SAC per seed: {gail_seeds}", RULES_GR[1]),
         ("GAIL-SAC has a small advantage at 1,000 interventions and a much higher success at 1,500 and 2,000",
-         f"steps to success ≥ 0.9 (mean of 3 seeds) at 1,000 / 1,500 / 2,000: {to09}. Final policies scored again, "
+         f"steps to success ≥ 0.9 (mean over seeds) at 1,000 / 1,500 / 2,000: {to09}. Final policies scored again, "
          f"as the mean action / sampled (`proctor eval`; the cells that kept them, n): {final}", RULES_GR[2]),
     ]
     lines = ["| # | paper's claim | Proctor | reproduced? |", "|---|---|---|---|"]
@@ -271,8 +274,8 @@ def gauze_claims(results: Path) -> str:
         word, why = rule.apply(f)
         lines.append(f"| {i} | {claim} | {figures} | **{word}**: {why} |")
     allrecs = sac + human
-    lines += ["", f"Cells: `gauze-retrieve/full/cells/` ({len(allrecs)} of 30; commits {commits(allrecs)}). Mean "
-                  "success after half: the mean success rate of the evaluations after 20,000 steps.", "",
+    lines += ["", f"Cells: `gauze-retrieve/full/cells/` ({len(allrecs)} of {size}; commits {commits(allrecs)}). Mean "
+                  f"success after half: the mean success rate of the evaluations after {n(prof.steps / 2)} steps.", "",
               "Verdict rules (proctor/results/claims.py):", ""]
     lines += [f"{r.name}. {r.text}." for r in RULES_GR]
     return "\n".join(lines)

@@ -87,6 +87,20 @@ def grid(results: Path, name: str, profile: str = "full") -> dict[tuple[str, int
     return {k: sorted(v, key=lambda r: r["cell"]["seed"]) for k, v in groups.items()}
 
 
+def protocol(name: str, profile: str = "full"):
+    """The grid's protocol (`proctor.experiments.PROFILES`) and its number of cells."""
+    from proctor.experiments import PROFILES, cells
+
+    p = PROFILES[(name, profile)]
+    return p, len(cells(p))
+
+
+def seeds_text(groups) -> str:
+    """'3 seeds each' when every group has as many, else their range."""
+    counts = sorted({len(g) for g in groups})
+    return f"{counts[0]} seeds each" if len(counts) == 1 else f"{counts[0]}–{counts[-1]} seeds"
+
+
 def load(path: Path) -> dict:
     return json.loads(path.read_text())
 

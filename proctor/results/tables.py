@@ -12,7 +12,7 @@ import numpy as np
 from proctor.experiments import EFFORT_AFTER, effort_met, steps_to_threshold
 from proctor.results.claims import active_track_figures, gauze_figures
 from proctor.results.figures import (BEGIN, END, GR_BUDGETS, HUMAN, METHODS, NAMES, SEEDS, arrow, commits, first_at,
-                                     grid, last10, level_with, load, losses_after, ms, n, per_seed, span)
+                                     grid, last10, level_with, load, losses_after, ms, n, per_seed, protocol, span)
 
 
 # --- up-vs-train ---
@@ -284,7 +284,8 @@ def beyond(results: Path) -> str:
         f"{'for ' + ', '.join(every) if every else 'at no budget'}; per budget, "
         + ", ".join(at_lines) + f"; the runs used {n(min(at_human))}–{n(max(at_human))} human steps (per-budget means "
         f"{n(min(at_means))}–{n(max(at_means))}; commits {commits([r for v in at.values() for r in v])}).",
-        f"- `gauze-retrieve/effort/` ({sum(len(v['seeds']) for v in e.values())} of 36 cells): mean success after half "
+        f"- `gauze-retrieve/effort/` ({sum(len(v['seeds']) for v in e.values())} of {protocol('gauze-retrieve', 'effort')[1]} "
+        "cells): mean success after half "
         "(per seed) and mean steps to success ≥ 0.9, per budget:",
         "",
         "  | method | " + " | ".join(f"budget {n(b)}" for b in budgets) + " |",
@@ -337,7 +338,8 @@ def summary(results: Path) -> str:
         + f" (3 seeds); default GAIL-SAC, {len(t['seeds'])} seeds: final {ms(t['final'])} / {ms(u['final'])} "
         f"(Mann–Whitney {mw_text(t['final'], u['final'])}); commits "
         f"{commits([r for k, v in g.items() if k[1] in ('train', 'up') for r in v['records']])}.",
-        f"- **GauzeRetrieve** (`gauze-retrieve/full/`, {len(gr['sac']) + human_cells} of 30 cells): SAC alone reaches a "
+        f"- **GauzeRetrieve** (`gauze-retrieve/full/`, {len(gr['sac']) + human_cells} of {protocol('gauze-retrieve')[1]} "
+        "cells): SAC alone reaches a "
         f"best success of {per_seed(sac_best, 2, ', ')} in 40,000 steps (seeds 0–2). {ones} of {human_cells} "
         f"human-guided cells reach 1.00. Steps to success ≥ 0.9 (mean over seeds, at 1,000 / 1,500 / 2,000): "
         + "; ".join(f"{NAMES[m]} {' / '.join(n(x) for x in to09[m])}" for m in ("gail_sac", "ia_sac", "hi_sac"))
