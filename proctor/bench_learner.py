@@ -17,6 +17,13 @@ time this process ran. `--device cuda` runs all of them on a GPU (the CPU time t
 the JSON's config says which device the run used.
 
 SB3 is optional: without `stable_baselines3` importable the result has "sb3": null and a reason.
+
+Our learners run in both backends (`LearnerConfig.backend`): `ours_sac` / `ours_gail_sac` are the
+default hand-written backward ("fused"), `ours_*_autograd` the methods' autograd updates
+(common/methods/), and with `--compile` also `ours_*_compiled`, the autograd update with its
+objectives under torch.compile (`compile_s`: the seconds the first update took, compilation
+included, apart from the rates). `ratio_vs_fused` is each one's rate over the fused one's of the same
+method, per round, then the median.
 """
 from __future__ import annotations
 
@@ -47,10 +54,13 @@ def _random_transitions(n: int, obs_dim: int, act_dim: int, human_fraction: floa
     }
 
 
-def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int, device: str = "cpu") -> Learner:
+def _our_learner(method: str, obs_dim: int, act_dim: int, threads: int, device: str = "cpu",
+                 backend: str = "fused", compiled: bool = False) -> Learner:
     cfg = LearnerConfig(method=method, learning_starts=0, buffer_capacity=BUFFER_FILL, torch_threads=threads,
-                        flush_denormal=False, device=device)  # the bench sets flush per block, for SB3 too
+                        flush_denormal=False, device=device, backend=backend)  # the bench sets flush per block, for SB3 too
     learner = Learner(obs_dim, act_dim, cfg)
+    if compiled:
+        learner._gradient_step.__self__.compile()  # the autograd update's objectives (common/methods/)
     learner.ingest(_random_transitions(BUFFER_FILL, obs_dim, act_dim, 0.0 if method == "sac" else 0.2, 0))
     return learner
 
@@ -105,18 +115,33 @@ def _rates(fn, steps: int, device: str) -> tuple[float, float]:
 
 def _ratios(per_round: dict) -> dict:
     """Per-round ratios of ours to SB3, for each flush mode and learner."""
-    return {m: {k: [a / b for a, b in zip(r[k], r["sb3_sac"])] for k in ("ours_sac", "ours_gail_sac")}
+    return {m: {k: [a / b for a, b in zip(r[k], r["sb3_sac"])] for k in r if k.startswith("ours_")}
+            for m, r in per_round.items()}
+
+
+def _ratios_vs_fused(per_round: dict) -> dict:
+    """Per-round ratios of each other backend to the fused one of the same method."""
+    fused = lambda k: "ours_gail_sac" if k.startswith("ours_gail_sac") else "ours_sac"
+    return {m: {k: [a / b for a, b in zip(r[k], r[fused(k)])] for k in r
+                if k.startswith("ours_") and k not in ("ours_sac", "ours_gail_sac")}
             for m, r in per_round.items()}
 
 
 def bench_learner(steps: int = 25, threads: int = 1, obs_dim: int = 10, act_dim: int = 3,
-                  include_sb3: bool = True, rounds: int = 20, warmup: int = 20, device: str = "cpu") -> dict:
-    """Median gradient steps/s of ours (sac, gail_sac) and SB3 SAC, interleaved over `rounds`."""
+                  include_sb3: bool = True, rounds: int = 20, warmup: int = 20, device: str = "cpu",
+                  compile: bool = False) -> dict:
+    """Median gradient steps/s of ours (sac, gail_sac; fused, autograd and, with `compile`, compiled
+    autograd) and SB3 SAC, interleaved over `rounds`."""
     torch.set_num_threads(threads)
-    runners = {
-        "ours_sac": _our_learner("sac", obs_dim, act_dim, threads, device).update,
-        "ours_gail_sac": _our_learner("gail_sac", obs_dim, act_dim, threads, device).update,
-    }
+    backends = {"": ("fused", False), "_autograd": ("autograd", False), **({"_compiled": ("autograd", True)} if compile else {})}
+    runners = {f"ours_{method}{suffix}": _our_learner(method, obs_dim, act_dim, threads, device, backend, compiled).update
+               for suffix, (backend, compiled) in backends.items() for method in ("sac", "gail_sac")}
+    compile_s = {}
+    for k in (k for k in runners if k.endswith("_compiled")):  # compiles on its first update
+        torch.set_flush_denormal(True)
+        t0 = time.perf_counter()
+        runners[k](1)
+        compile_s[k] = time.perf_counter() - t0
     sb3_reason = None
     if include_sb3:
         try:
@@ -147,12 +172,15 @@ def bench_learner(steps: int = 25, threads: int = 1, obs_dim: int = 10, act_dim:
     result = {
         "config": {"steps": steps, "rounds": rounds, "threads": threads, "obs_dim": obs_dim,
                    "act_dim": act_dim, "hidden": [256, 256], "batch_size": 256, "device": device,
-                   "torch": torch.__version__},
+                   "compile": compile, "torch": torch.__version__},
         "steps_per_s": medians(per_round),
         "cpu_steps_per_s": medians(per_round_cpu),
         "per_round": per_round,
         "per_round_cpu": per_round_cpu,
         "sb3": None,
+        "ratio_vs_fused": medians(_ratios_vs_fused(per_round)),
+        "ratio_vs_fused_cpu": medians(_ratios_vs_fused(per_round_cpu)),
+        "compile_s": compile_s,
     }
     if "sb3_sac" in runners:
         import stable_baselines3
@@ -178,9 +206,10 @@ def main(argv=None) -> None:
     p.add_argument("--act-dim", type=int, default=3)
     p.add_argument("--no-sb3", action="store_true", help="skip the stable-baselines3 measurement")
     p.add_argument("--device", default="cpu", help="torch device of all of them: cpu or cuda (LearnerConfig.device)")
+    p.add_argument("--compile", action="store_true", help="also the autograd update under torch.compile")
     args = p.parse_args(argv)
     print(json.dumps(bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim,
-                                   not args.no_sb3, args.rounds, device=args.device), indent=2))
+                                   not args.no_sb3, args.rounds, device=args.device, compile=args.compile), indent=2))
 
 
 if __name__ == "__main__":

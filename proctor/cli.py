@@ -126,7 +126,7 @@ def cmd_bench_learner(args) -> int:
 
     try:
         result = bench_learner(args.steps, args.threads, args.obs_dim, args.act_dim, not args.no_sb3, args.rounds,
-                               device=args.device)
+                               device=args.device, compile=args.compile)
     except ValueError as exc:  # e.g. --device cuda on a machine without CUDA
         print(f"[bench learner] {exc}", file=sys.stderr)
         return 2
@@ -260,7 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
     stn.add_argument("--steps", type=int, default=60, help="human steps driven per trial")
     stn.add_argument("--json", action="store_true")
     stn.set_defaults(func=cmd_bench_stations)
-    lb = bench_sub.add_parser("learner", help="gradient steps/s of our SAC and GAIL-SAC beside stable-baselines3's SAC")
+    lb = bench_sub.add_parser("learner", help="gradient steps/s of our SAC and GAIL-SAC (fused and autograd "
+                                 "backends) beside stable-baselines3's SAC")
     lb.add_argument("--steps", type=int, default=25, help="gradient steps per timed block")
     lb.add_argument("--rounds", type=int, default=20, help="interleaved rounds (median reported)")
     lb.add_argument("--threads", type=int, default=1, help="torch threads for all of them")
@@ -268,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--act-dim", type=int, default=3)
     lb.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3 (an optional dependency)")
     lb.add_argument("--device", default="cpu", help="torch device of all of them: cpu or cuda (LearnerConfig.device)")
+    lb.add_argument("--compile", action="store_true", help="also the autograd update with its objectives under "
+                    "torch.compile (compile time reported apart)")
     lb.add_argument("--json", action="store_true")
     lb.set_defaults(func=cmd_bench_learner)
     mtm = bench_sub.add_parser("mtm", help="MTM sample (CDR over Zenoh) -> station action latency, loopback")

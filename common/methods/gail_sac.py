@@ -60,10 +60,6 @@ class GAILSAC(SAC):
 
     def discriminator_step(self, logs: dict) -> None:
         """One step of D on a batch from R_E and one from R_A: minimise −J_D (Eq. 10)."""
-        with torch.enable_grad():
-            self._discriminator_step(logs)
-
-    def _discriminator_step(self, logs: dict) -> None:
         cfg, B, O = self.cfg, self.cfg.batch_size, self.learner.obs_dim
         human, agent = self.sample("human"), self.sample("agent")
         obs = torch.cat([human["obs"], agent["obs"]])
@@ -71,40 +67,52 @@ class GAILSAC(SAC):
         if cfg.disc_input_noise > 0:
             noise = self.noise(2 * B, O + act.shape[1]).mul_(cfg.disc_input_noise)
             obs, act = obs + noise[:, :O], act + noise[:, O:]
+        mix = torch.rand((B, 1), generator=self.gen, device=self.gen.device) if cfg.disc_grad_penalty > 0 else None
+        with torch.enable_grad():
+            loss, stats = self.discriminator_objective(obs, act, mix)
+            self.disc_opt.zero_grad()
+            loss.backward()
+            self.disc_opt.step()
+        self.learner.disc_updates += 1
+        for name, value in stats.items():
+            logs.setdefault(name, []).append(value.detach())
+
+    def discriminator_objective(self, obs, act, mix):
+        """−J_D (Eq. 10) on [R_E batch; R_A batch], plus the gradient penalty when `mix` is given."""
+        cfg, B = self.cfg, self.cfg.batch_size
         logits = self.disc(obs, act)
         logit_h, logit_a = logits[:B], logits[B:]
         loss_d = discriminator_loss(logit_h, logit_a, cfg.disc_label_smoothing)  # −J_D                   Eq. 10
-        loss = loss_d
-        if cfg.disc_grad_penalty > 0:  # λ E(||∇_x logit D(x̂)|| − 1)², x̂ between an R_E and an R_A input
-            x = torch.cat([obs, act], -1)
-            mix = torch.rand((B, 1), generator=self.gen, device=self.gen.device)
-            x_hat = (mix * x[:B] + (1.0 - mix) * x[B:]).requires_grad_(True)
-            (g_x,) = torch.autograd.grad(self.disc.net(x_hat).sum(), x_hat, create_graph=True)
-            penalty = gradient_penalty(g_x)
-            loss = loss + cfg.disc_grad_penalty * penalty
-            logs.setdefault("disc/grad_penalty", []).append(penalty.detach())
-        self.disc_opt.zero_grad()
-        loss.backward()
-        self.disc_opt.step()
-        self.learner.disc_updates += 1
+        stats = {"loss/discriminator": loss_d, "disc/d_human": torch.sigmoid(logit_h).mean(),
+                 "disc/d_agent": torch.sigmoid(logit_a).mean(),
+                 "disc/accuracy": ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5}
+        if mix is None:
+            return loss_d, stats
+        # λ E(||∇_x logit D(x̂)|| − 1)², x̂ on the segment between an R_E input and an R_A input
+        x = torch.cat([obs, act], -1)
+        x_hat = (mix * x[:B] + (1.0 - mix) * x[B:]).requires_grad_(True)
+        (g_x,) = torch.autograd.grad(self.disc.net(x_hat).sum(), x_hat, create_graph=True)
+        penalty = gradient_penalty(g_x)
+        return loss_d + cfg.disc_grad_penalty * penalty, {**stats, "disc/grad_penalty": penalty}
 
-        logit_h, logit_a = logit_h.detach(), logit_a.detach()
-        logs.setdefault("loss/discriminator", []).append(loss_d.detach())
-        logs.setdefault("disc/d_human", []).append(torch.sigmoid(logit_h).mean())
-        logs.setdefault("disc/d_agent", []).append(torch.sigmoid(logit_a).mean())
-        acc = ((logit_h > 0).float().mean() + (logit_a <= 0).float().mean()) * 0.5
-        logs.setdefault("disc/accuracy", []).append(acc)
-
-    def imitation_loss(self, obs, a_pi, mean, logs):
+    def imitation_batch(self):
         cfg = self.cfg
         if self.learner.disc_updates == 0:  # only once D has been trained
             return None
-        if cfg.gail_states == "human":  # on a batch of R_E's states, with its own ã ~ π(·|s)
-            obs = self.sample("human")["obs"]
-            a_pi, _, mean, _ = self.policy(obs, self.noise(cfg.batch_size, self.learner.act_dim))
+        if cfg.gail_states == "human":  # a batch of R_E's states, with its own ã ~ π(·|s)
+            return {"obs": self.sample("human")["obs"], "eps": self.noise(cfg.batch_size, self.learner.act_dim)}
+        return {}  # on the SAC batch's states and ã
+
+    def imitation_loss(self, obs, a_pi, mean, extra):
+        cfg = self.cfg
+        if extra:
+            a_pi, _, mean, _ = self.policy(extra["obs"], extra["eps"])
+            obs = extra["obs"]
         a = torch.tanh(mean) if cfg.gail_action == "mean" else a_pi  # the action D scores
         logit = self.disc(obs, self.d_action(a))
         loss_im = gail_imitation_loss(logit, cfg.omega)  # −ω E_{s~R} log D(s, ã)                         Eq. 12
-        logs.setdefault("loss/imitation", []).append(loss_im.detach())
-        logs.setdefault("disc/d_policy", []).append(torch.sigmoid(logit.detach()).mean())
-        return loss_im
+        return loss_im, {"loss/imitation": loss_im, "disc/d_policy": torch.sigmoid(logit.detach()).mean()}
+
+    def compile(self, **options) -> None:
+        super().compile(**options)
+        self.discriminator_objective = torch.compile(self.discriminator_objective, **options)

@@ -19,11 +19,10 @@ def bc_loss(pi_det: torch.Tensor, action_e: torch.Tensor, omega: float) -> torch
 class IASAC(SAC):
     """IA-SAC's gradient step: SAC's, with the BC term of Eq. 9 in the actor loss."""
 
-    def imitation_loss(self, obs, a_pi, mean, logs):
-        if len(self.learner.replay.human) == 0:
-            return None
-        human = self.sample("human")  # its own batch from R_E
+    def imitation_batch(self):
+        return self.sample("human") if len(self.learner.replay.human) else None  # its own batch from R_E
+
+    def imitation_loss(self, obs, a_pi, mean, human):
         pi_e = self.actor.deterministic(human["obs"])  # π(s) = tanh(μ(s))
         loss_bc = bc_loss(pi_e, human["action"], self.cfg.omega)  # ω E_{R_E} ||π(s) − a^E||²   Eq. 9
-        logs.setdefault("loss/bc", []).append(loss_bc.detach())
-        return loss_bc
+        return loss_bc, {"loss/bc": loss_bc}

@@ -9,8 +9,8 @@ temperature α. `SAC.step` is one gradient step, top to bottom:
      (`imitation_loss`: none here and in HI-SAC, Eq. 9 in IA-SAC, Eq. 12 in GAIL-SAC), plus α's loss;
   4. the target critics by Polyak averaging, θ̄ ← τθ + (1 − τ)θ̄.
 
-A human-guided method is a subclass that overrides `imitation_loss` (common/methods/ia_sac.py,
-gail_sac.py). The networks, optimisers, replay and random streams are the `Learner`'s
+A human-guided method is a subclass that overrides `imitation_batch` (what its term needs, e.g. a
+batch from R_E) and `imitation_loss` (the term): common/methods/ia_sac.py, gail_sac.py. The networks, optimisers, replay and random streams are the `Learner`'s
 (common/learner.py): this is its `backend="autograd"` update, and it draws the same batches and
 noise as the default hand-written backward (`backend="fused"`), so the two can be compared update
 by update (tests/common/test_methods.py).
@@ -56,7 +56,9 @@ class SAC:
 
     Honours every LearnerConfig field the fused backend does (batch share, target bound, entropy
     backup, α tuning and bounds, layer-normalised critics); `imitation_loss` is the hook a
-    human-guided method overrides.
+    human-guided method overrides (with `imitation_batch`). The losses are written as two
+    objectives of tensors (`critic_objective`, `actor_objective`) and `step` drives them: it samples,
+    steps the optimisers and keeps the counters, so that the objectives can be compiled (`compile`).
     """
 
     def __init__(self, learner):
@@ -80,66 +82,77 @@ class SAC:
         action, logp = squashed_gaussian(mean, log_std, eps)
         return action, logp, mean, log_std
 
-    def imitation_loss(self, obs: torch.Tensor, a_pi: torch.Tensor, mean: torch.Tensor, logs: dict):
-        """The method's term added to the actor loss (Eq. 9, Eq. 12), or None: plain SAC has none."""
+    def imitation_batch(self) -> dict | None:
+        """What the method's term needs beyond the SAC batch (e.g. a batch from R_E), drawn after the
+        SAC batch and its noise; None when the method adds no term to this step (plain SAC)."""
         return None
+
+    def imitation_loss(self, obs, a_pi, mean, extra: dict) -> tuple[torch.Tensor, dict]:
+        """The method's term of the actor loss (Eq. 9, Eq. 12) and its logged statistics."""
+        raise NotImplementedError
 
     def step(self, logs: dict) -> None:
         """One gradient step (module docstring); appends this step's metrics to `logs`."""
-        with torch.enable_grad():
-            self._step(logs)
-
-    def _step(self, logs: dict) -> None:
         cfg, B, A = self.cfg, self.cfg.batch_size, self.learner.act_dim
         batch = self.sac_batch()  # B from R, or `human_share` of them from R_E and the rest from R_A
         obs, action, reward, next_obs, terminated = (batch[k] for k in _TRAIN_KEYS)
         eps = self.noise(2, B, A)  # eps[0] for ã ~ π(·|s), eps[1] for a' ~ π(·|s')
+        extra = self.imitation_batch()
         alpha = self.log_alpha.detach().exp()  # α before this step, in every loss below
-
-        # Critic: ŷ = r + γ(1 − done)(min_i Q̄_i(s', a') − α log π(a'|s'))          Eq. 2
+        with torch.enable_grad():
+            loss_q, stats = self.critic_objective(obs, action, reward, next_obs, terminated, eps[1], alpha)
+            self.critic_opt.zero_grad()
+            loss_q.backward()
+            self.critic_opt.step()
+            loss_pi, actor_stats = self.actor_objective(obs, eps[0], alpha, extra)
+            self.actor_opt.zero_grad()
+            loss_pi.backward(inputs=self.pi_params)  # the actor and log α only: the critic and D stay as they are
+            self.actor_opt.step()
         with torch.no_grad():
-            a_next, logp_next, _, _ = self.policy(next_obs, eps[1])
-            q_next = self.critic_target(next_obs, a_next).amin(0)
-            y = td_target(reward, terminated, q_next, logp_next, alpha if cfg.backup_entropy else 0.0, cfg.gamma)
-            if cfg.q_target_max is not None:  # the most the task's reward can pay
-                self.learner._targets_clipped += (y > cfg.q_target_max).sum()
-                y = y.clamp(max=cfg.q_target_max)
-        loss_q = critic_loss(self.critic(obs, action), y)  # J_Q = Σ_i ½ E(Q_i − ŷ)²   Eq. 3 (11: on R_E ∪ R_A)
-        self.critic_opt.zero_grad()
-        loss_q.backward()
-        self.critic_opt.step()
-
-        # Actor, against the updated critic: E[α log π(ã|s) − min_i Q_i(s, ã)]       Eq. 4
-        a_pi, logp_pi, mean, log_std = self.policy(obs, eps[0])
-        q_pi = self.critic(obs, a_pi)
-        loss_pi = sac_actor_loss(q_pi.amin(0), logp_pi, alpha)
-        loss_im = self.imitation_loss(obs, a_pi, mean, logs)  # + Eq. 9 (IA-SAC) or Eq. 12's −ω log D (GAIL-SAC)
-        # Temperature: J(log α) = −log α · E[log π(ã|s) + H̄] (held when fixed_alpha is set)
-        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
-        total = loss_pi if loss_im is None else loss_pi + loss_im
-        if cfg.fixed_alpha is None:
-            total = total + loss_alpha
-        self.actor_opt.zero_grad()
-        total.backward(inputs=self.pi_params)  # the actor and log α only: the critic and D stay as they are
-        self.actor_opt.step()
-        if cfg.log_alpha_min is not None or cfg.log_alpha_max is not None:
-            with torch.no_grad():
+            if cfg.log_alpha_min is not None or cfg.log_alpha_max is not None:
                 self.log_alpha.clamp_(cfg.log_alpha_min, cfg.log_alpha_max)
-
-        # Target critics: θ̄_i ← τθ_i + (1 − τ)θ̄_i
-        with torch.no_grad():
-            for target, source in zip(self.target_params, self.critic_params):
+            for target, source in zip(self.target_params, self.critic_params):  # θ̄_i ← τθ_i + (1 − τ)θ̄_i
                 target.lerp_(source, cfg.tau)
         self.learner.updates += 1
-
-        def log(name, value):
+        self.learner._targets_clipped += stats.pop("q/targets_clipped")
+        for name, value in {**stats, **actor_stats}.items():
             logs.setdefault(name, []).append(value.detach())
 
-        log("loss/critic", loss_q)
-        log("loss/actor", loss_pi)
-        log("loss/alpha", loss_alpha)
-        log("alpha", alpha)
-        log("q/mean", q_pi.mean())  # both twins at (s, ã), after the critic step (as the fused backend)
-        log("policy/entropy", -logp_pi.mean())
-        log("policy/saturation", (a_pi.abs() > 0.99).float().mean())  # ã components within 0.01 of ±1
-        log("policy/log_std", log_std.mean())  # pre-squash log σ, clamped
+    def critic_objective(self, obs, action, reward, next_obs, terminated, eps_next, alpha):
+        """J_Q on the batch (Eq. 2, 3), and the TD targets the bound cut."""
+        cfg = self.cfg
+        with torch.no_grad():  # ŷ = r + γ(1 − done)(min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s')   Eq. 2
+            a_next, logp_next, _, _ = self.policy(next_obs, eps_next)
+            q_next = self.critic_target(next_obs, a_next).amin(0)
+            y = td_target(reward, terminated, q_next, logp_next, alpha if cfg.backup_entropy else 0.0, cfg.gamma)
+            clipped = torch.zeros((), dtype=torch.int64, device=y.device)
+            if cfg.q_target_max is not None:  # the most the task's reward can pay
+                clipped = (y > cfg.q_target_max).sum()
+                y = y.clamp(max=cfg.q_target_max)
+        loss_q = critic_loss(self.critic(obs, action), y)  # J_Q = Σ_i ½ E_R (Q_i(s, a) − ŷ)²   Eq. 3 (11: R = R_E ∪ R_A)
+        return loss_q, {"loss/critic": loss_q, "q/targets_clipped": clipped}
+
+    def actor_objective(self, obs, eps, alpha, extra):
+        """J_π against the updated critic (Eq. 4, plus the method's term) plus α's loss."""
+        cfg = self.cfg
+        a_pi, logp_pi, mean, log_std = self.policy(obs, eps)  # ã ~ π_φ(·|s), reparameterised
+        q_pi = self.critic(obs, a_pi)
+        loss_pi = sac_actor_loss(q_pi.amin(0), logp_pi, alpha)  # E[α log π(ã|s) − min_i Q_i(s, ã)]   Eq. 4
+        # the temperature: J(log α) = −log α · E[log π(ã|s) + H̄] (held where it is with fixed_alpha)
+        loss_alpha = alpha_loss(self.log_alpha, logp_pi, self.target_entropy)
+        total = loss_pi if cfg.fixed_alpha is not None else loss_pi + loss_alpha
+        stats = {}
+        if extra is not None:  # + ω E_{R_E}||π(s) − a||² (Eq. 9, IA-SAC) or − ω E_R log D(s, ã) (Eq. 12, GAIL-SAC)
+            loss_im, stats = self.imitation_loss(obs, a_pi, mean, extra)
+            total = total + loss_im
+        return total, {**stats, "loss/actor": loss_pi, "loss/alpha": loss_alpha, "alpha": alpha,
+                       "q/mean": q_pi.mean(),  # both twins at (s, ã), after the critic step (as the fused backend)
+                       "policy/entropy": -logp_pi.mean(),
+                       "policy/saturation": (a_pi.abs() > 0.99).float().mean(),  # ã within 0.01 of ±1
+                       "policy/log_std": log_std.mean()}  # pre-squash log σ, clamped
+
+    def compile(self, **options) -> None:
+        """torch.compile the objectives (forward and backward of each loss); the sampling, the
+        optimiser steps and the bookkeeping stay eager (`proctor bench learner --compile`)."""
+        self.critic_objective = torch.compile(self.critic_objective, **options)
+        self.actor_objective = torch.compile(self.actor_objective, **options)

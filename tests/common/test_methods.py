@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from common.learner import Learner, LearnerConfig
-from common.methods import UPDATES, SAC
+from common.methods import UPDATES
 from tests.common.test_learner import ACT, OBS, transitions
 
 WEIGHT_ATOL = 1e-6  # on every weight, target weight, D weight and log α (see the module docstring)
@@ -91,17 +91,10 @@ def test_autograd_matches_fused_with_the_study_knobs(method, fields):
         assert ma["q/targets_clipped"] > 0  # the bound was exercised
 
 
-def test_a_wrong_term_is_caught(monkeypatch):
+def test_a_wrong_term_is_caught():
     """The comparison can fail: the same update with its entropy backup dropped from ŷ is seen."""
-    a = learner("sac", "fused")
-    original = SAC._step
-
-    def without_backup(self, logs):
-        self.cfg.backup_entropy = False  # the autograd learner's own config: the fused one keeps it
-        original(self, logs)
-
-    monkeypatch.setattr(SAC, "_step", without_backup)
-    b = learner("sac", "autograd")
+    a, b = learner("sac", "fused"), learner("sac", "autograd")
+    b.config.backup_entropy = False  # what the autograd update reads; the fused learner keeps its own
     a.update(1), b.update(1)
     assert max_weight_difference(a, b)[0] > 100 * WEIGHT_ATOL
 
@@ -134,3 +127,14 @@ def test_both_entry_points_pass_the_backend():
     service = config_from_args(parser.parse_args(["--set", "backend=autograd"]))
     assert service.learner_config().backend == "autograd"
     assert LearnerServiceConfig().learner_config().backend == "fused"  # the default is unchanged
+
+
+@pytest.mark.slow  # torch.compile takes tens of seconds
+@pytest.mark.parametrize("method", ["sac", "gail_sac"])
+def test_compiled_objectives_match_fused(method):
+    """`SAC.compile` (what `proctor bench learner --compile` measures) trains the same run."""
+    a, b = learner(method, "fused"), learner(method, "autograd")
+    b._gradient_step.__self__.compile()
+    for _ in range(20):
+        ma, mb = a.update(1), b.update(1)
+    assert_same_run(a, b, ma, mb)

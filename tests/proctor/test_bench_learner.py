@@ -24,6 +24,9 @@ def test_cli_json_reports_the_device():
     for rates in ("steps_per_s", "cpu_steps_per_s"):
         for mode in ("ftz", "ieee"):
             assert result[rates][mode]["ours_sac"] > 0 and result[rates][mode]["ours_gail_sac"] > 0
+            assert result[rates][mode]["ours_sac_autograd"] > 0 and result[rates][mode]["ours_gail_sac_autograd"] > 0
+    assert set(result["ratio_vs_fused"]["ftz"]) == {"ours_sac_autograd", "ours_gail_sac_autograd"}
+    assert result["compile_s"] == {} and result["config"]["compile"] is False
     assert result["sb3"] is None and result["sb3_reason"]
 
 
