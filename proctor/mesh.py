@@ -204,18 +204,24 @@ class Relay:
     in order. A connection closed (or failed) on one side closes the other once what was read is
     written."""
 
+    #: bytes read at a time, and chunks held per direction: at most 256 KiB in flight inside the
+    #: relay, so a slow side pushes back on the other (TCP flow control) instead of the relay
+    #: queueing without bound (which would put seconds of data ahead of a router's urgent messages)
+    CHUNK = 16384
+    QUEUED_CHUNKS = 16
+
     def __init__(self, listen: tuple[str, int], target: tuple[str, int], delay: float):
         self.listen, self.target, self.delay = listen, target, delay
         self.connections = 0
 
     async def _pipe(self, reader, writer) -> None:
-        queue: asyncio.Queue = asyncio.Queue()
+        queue: asyncio.Queue = asyncio.Queue(maxsize=self.QUEUED_CHUNKS)
         loop = asyncio.get_running_loop()
 
         async def pump_in():
             try:
                 while True:
-                    data = await reader.read(65536)
+                    data = await reader.read(self.CHUNK)
                     await queue.put((loop.time() + self.delay, data))
                     if not data:
                         return
