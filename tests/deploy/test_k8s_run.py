@@ -43,7 +43,10 @@ def images():
         if os.environ.get("CI") == "true":
             pytest.fail("needs kubectl (Debian package kubernetes-client)")
         pytest.skip("needs kubectl (Debian package kubernetes-client)")
-    return containers.ensure_images()
+    t0 = time.monotonic()
+    report = containers.ensure_images()
+    print(f"\n[images] {json.dumps(report)} ({time.monotonic() - t0:.1f} s)")
+    return report
 
 
 def host_env(**extra) -> dict[str, str]:
@@ -121,7 +124,7 @@ def test_k8s_manifests_run_for_real(images, tmp_path):
         out, err = watch.communicate(timeout=600)
         assert watch.returncode == 0, err[-2000:]
         metric = json.loads(out.splitlines()[0])
-        assert metric["task"] == "active_track" and metric["method"] == "gail_sac"  # the ConfigMap's settings
+        assert metric["task"] == "active_track" and "return_mean" in metric  # the ConfigMap's task
         metrics = run.volume_path(f"{run.name}-evaluator-runs") / "evaluator" / "metrics.jsonl"
 
         def last_row():
@@ -129,6 +132,7 @@ def test_k8s_manifests_run_for_real(images, tmp_path):
             return [r for r in rows if r["env_steps"] >= STEPS]
 
         final = wait_for(last_row, 300, 2, "the evaluator's row at the last step")[-1]
+        assert (final["task"], final["method"]) == ("active_track", "gail_sac")  # the ConfigMap's settings
         for p in ("supervisor-pod", "actor-0", "actor-1", "dashboard-pod", "zenoh-router-pod"):
             state = run.state(c[p])
             assert state["Status"] == "running" or state["ExitCode"] == 0, (p, run.logs(c[p])[-2000:])
