@@ -114,6 +114,7 @@ print("cells finished", r["cells_finished"])
     return [sys.executable, "-c", code]
 
 
+@pytest.mark.slow  # a two-cell experiment (~75 s)
 @pytest.mark.timeout(400)
 def test_experiment_bar_on_a_terminal_and_cells_lines_in_their_logs(tmp_path):
     code, out = run_in_pty(experiment_argv(tmp_path))
@@ -127,6 +128,7 @@ def test_experiment_bar_on_a_terminal_and_cells_lines_in_their_logs(tmp_path):
         assert list((tmp_path / "runs" / "experiments" / "active-track" / "tiny" / tb_cell).glob("events.out.*"))
 
 
+@pytest.mark.slow  # a two-cell experiment (~75 s)
 @pytest.mark.timeout(400)
 def test_experiment_plain_lines_into_a_pipe(tmp_path):
     code, out = run_in_pipe(experiment_argv(tmp_path))

@@ -69,6 +69,7 @@ def test_unspent_budget_does_not_intervene_after_the_first_half(tmp_path):
     assert np.flatnonzero(flags).max() < 2_000
 
 
+@pytest.mark.slow  # 8,000 env steps (~70 s); the allowance curve itself: tests/common/test_interventions.py
 def test_starts_follow_the_curve_and_get_rarer_across_the_window(tmp_path):
     run = serial(tmp_path, steps=8_000, budget=400)
     run.oracle.trigger = OneStep()  # one step per segment: every start is paced by the allowance curve

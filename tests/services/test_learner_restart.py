@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[2]
 K = Keys()
 
 
+@pytest.mark.slow  # a learner process stopped and restarted (~35 s)
 @pytest.mark.timeout(240)
 def test_actor_survives_a_learner_restart_and_the_learner_resumes(router, session, tmp_path):
     flows, weights = [], []

@@ -70,6 +70,7 @@ def test_stdout_is_the_summary_unless_verbose_and_the_log_has_everything(tmp_pat
     assert '[learner] stats {"env_steps": 800' in log and evaluation_line(ROW) in log
 
 
+@pytest.mark.slow  # a `proctor up` run to its evaluations (~35 s); test_up.py is the default suite's
 @pytest.mark.timeout(600)
 def test_up_prints_one_line_per_evaluation_and_writes_event_files(tmp_path):
     run_dir = tmp_path / "run"

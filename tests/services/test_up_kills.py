@@ -73,6 +73,7 @@ class UpRun:
                 self.proc.wait()
 
 
+@pytest.mark.slow  # process kills: a whole `proctor up` run per victim, 1-1.5 min each
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("victim", ["router", "evaluator", "supervisor", "actor-1", "learner"])
 def test_up_restarts_a_service_killed_with_sigkill_and_the_run_completes(tmp_path, victim):

@@ -105,6 +105,7 @@ def test_a_crash_loop_stops_the_run_with_exit_1(tmp_path):
     assert json.loads((tmp_path / "run" / "exit_codes.json").read_text())["sleeper"] != -9  # stopped by SIGTERM
 
 
+@pytest.mark.slow  # process kills
 @pytest.mark.timeout(120)
 def test_sigkilled_service_and_router_come_back_and_pids_json_follows(tmp_path):
     endpoint = free_tcp_endpoint()

@@ -14,7 +14,7 @@ from tests.services.processes import spawn, wait_for as wait
 
 ROOT = Path(__file__).resolve().parents[3]
 K = Keys()
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]  # slow: process kills
 
 
 def test_actor_sigkilled_and_restarted_continues_its_sequence_and_loses_nothing(router, session, tmp_path):

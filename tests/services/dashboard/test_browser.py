@@ -193,6 +193,7 @@ def test_a_login_is_required(deployment, browser):
     assert not driver.current_url.endswith("/login")
 
 
+@pytest.mark.slow  # the default suite's browser check is test_a_login_is_required
 def test_live_metrics_and_camera_frames_appear(deployment, browser):
     driver = browser()
     log_in(driver, deployment)
@@ -312,6 +313,7 @@ def camera_path(states: list[dict]) -> float:
                      and b["env_steps"] == a["env_steps"] + 1 and b["episode"] == a["episode"]))
 
 
+@pytest.mark.slow  # the default suite's browser check is test_a_login_is_required
 def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(deployment, browser):
     human_before = (deployment.api_state(auth=True)["learner"] or {}).get("buffer", {}).get("human", 0)
     assert human_before == 0  # budget 0: no oracle; only the browser station makes human transitions
@@ -360,6 +362,7 @@ def test_a_keyboard_takeover_moves_the_actor_and_lands_as_human_transitions(depl
     del keys
 
 
+@pytest.mark.slow  # the default suite's browser check is test_a_login_is_required
 def test_closing_the_page_holds_the_actor(deployment, browser):
     driver = browser()
     drive_with_keys(driver, deployment)

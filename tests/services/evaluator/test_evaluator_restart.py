@@ -74,6 +74,7 @@ def test_core_never_writes_a_second_row_for_a_version_or_env_steps(tmp_path):
     assert [(r["policy_version"], r["env_steps"]) for r in rows_of(tmp_path / "metrics.jsonl")] == [(4, 400), (7, 700)]
 
 
+@pytest.mark.slow  # a process kill and restart
 @pytest.mark.timeout(240)
 def test_evaluator_killed_with_sigkill_resumes_after_its_last_version(client, tmp_path):
     s = client()

@@ -22,7 +22,7 @@ from tests.services.processes import spawn, wait_for as wait
 
 ROOT = Path(__file__).resolve().parents[3]
 K = Keys()
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]  # slow: process kills
 
 
 def replay_rows(checkpoint: Path) -> dict:

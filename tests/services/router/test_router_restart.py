@@ -81,6 +81,7 @@ def test_sessions_reconnect_with_their_declarations_after_a_router_restart(tmp_p
         log.close()
 
 
+@pytest.mark.slow  # router process restarts (~15 s)
 @pytest.mark.timeout(120)
 def test_a_service_started_while_the_router_is_down_waits_for_it(tmp_path):
     endpoint = free_tcp_endpoint()

@@ -52,6 +52,7 @@ class Observer:
             return [m for at, m in self.batches.values() if t0 <= m["sent"] < t1]
 
 
+@pytest.mark.slow  # a process kill and restart
 @pytest.mark.timeout(300)
 def test_supervisor_sigkill_and_restart_keeps_epochs_budget_and_the_actor_holds(router, session, tmp_path):
     seen = Observer(session)
