@@ -410,9 +410,10 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
     if (run_dir / "restarts.json").exists():
         restarts = json.loads((run_dir / "restarts.json").read_text()).get("restarts", {})
     a, r = actor_figures(run_dir), replay_figures(run_dir)
-    used = None
+    spent = {}
     if (run_dir / "supervisor" / "summary.json").exists():
-        used = json.loads((run_dir / "supervisor" / "summary.json").read_text()).get("budget", {}).get("used")
+        spent = json.loads((run_dir / "supervisor" / "summary.json").read_text()).get("budget", {})
+    used, oracle = spent.get("used"), spent.get("oracle_steps")
     unique, unique_human = r["transitions_in_replay"] - r["duplicates"], r["human_in_replay"] - r["human_duplicates"]
     # The actors' last batches can cross the run's end: the finished learner declines them (counted
     # `after_done`) and they stay unacknowledged. Those are beyond the run, not lost.
@@ -424,9 +425,11 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
         "after_end": after_end, "human_produced": a["human_produced"], "human_in_replay": r["human_in_replay"],
         "human_lost": a["human_produced"] - unique_human - human_after_end,
         "human_steps": summary.get("human_steps"), "budget": summary.get("budget"), "budget_used": used,
-        # exact: the supervisor's count of intervention steps is the learner's count of human steps, within budget
+        "oracle_steps": oracle, "station_steps": spent.get("human_steps"),
+        # exact: the supervisor counted every intervention step the learner holds, once (oracle and
+        # stations), and the oracle stayed within the budget (a station's steps are never refused)
         "budget_exact": (used is not None and summary.get("human_steps") == used
-                         and used <= (summary.get("budget") or 0)),
+                         and oracle is not None and oracle <= (summary.get("budget") or 0)),
         "exit_code": code, "final_return": summary.get("final_return"), "complete": summary.get("complete"),
         "env_steps": summary.get("env_steps"), "restarts": restarts, "unacked_at_end": a["unacked"],
         "wall_s": round(wall_s, 1), "run_dir": str(run_dir),
