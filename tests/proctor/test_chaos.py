@@ -47,6 +47,7 @@ def test_the_partition_station_verdict():
     assert not station_held({**good, "phase": "healed"})
 
 
+@pytest.mark.slow  # chaos: kills and freezes during a run (~1 min)
 @pytest.mark.timeout(900)
 def test_a_short_chaos_round_loses_nothing(tmp_path):
     out = subprocess.run(
