@@ -10,8 +10,8 @@ temperature α. `SAC.step` is one gradient step, top to bottom:
   4. the target critics by Polyak averaging, θ̄ ← τθ + (1 − τ)θ̄.
 
 A human-guided method is a subclass that overrides `imitation_batch` (what its term needs, e.g. a
-batch from R_E) and `imitation_loss` (the term): common/methods/ia_sac.py, gail_sac.py. The networks, optimisers, replay and random streams are the `Learner`'s
-(common/learner.py): this is its `backend="autograd"` update, and it draws the same batches and
+batch from R_E) and `imitation_loss` (the term): common/methods/ia_sac.py, gail_sac.py. The
+networks, optimisers, replay and random streams are the `Learner`'s (common/learner.py): this is its `backend="autograd"` update, and it draws the same batches and
 noise as the default hand-written backward (`backend="fused"`), so the two can be compared update
 by update (tests/common/test_methods.py).
 """
