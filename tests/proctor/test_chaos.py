@@ -65,3 +65,17 @@ def test_a_short_chaos_round_loses_nothing(tmp_path):
     restarts = json.loads((tmp_path / "chaos" / "restarts.json").read_text())["restarts"]
     assert sum(restarts.values()) >= 4  # every kill and the router's restart were restarts of proctor up
     assert out.returncode == 0
+
+
+def test_a_mesh_says_what_it_needs_before_it_starts(monkeypatch):
+    import proctor.mesh as mesh
+
+    monkeypatch.setattr(mesh.os, "geteuid", lambda: 1000)
+    assert "root" in mesh.requirements_missing()
+    monkeypatch.setattr(mesh.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(mesh.shutil, "which", lambda tool: None if tool == "nft" else f"/usr/sbin/{tool}")
+    assert mesh.requirements_missing() == "needs `nft` (Debian package nftables)"
+    with pytest.raises(SystemExit, match="nftables"):
+        from proctor.cli import main
+
+        main(["chaos", "--hosts", "3", "--partition", "30", "--json"])
