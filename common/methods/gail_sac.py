@@ -53,8 +53,8 @@ class GAILSAC(SAC):
         self.disc, self.disc_opt = learner.disc, learner.disc_opt
 
     def d_action(self, action: torch.Tensor) -> torch.Tensor:
-        """The action as D sees it: clipped to ±(1 − ε) with `disc_action_clip` ε > 0 (no gradient
-        where the clip binds), as it is."""
+        """The action as D sees it: clipped to ±(1 − ε) when `disc_action_clip` ε > 0 (no gradient
+        where the clip binds), else as it is."""
         bound = 1.0 - self.cfg.disc_action_clip
         return action.clamp(-bound, bound) if self.cfg.disc_action_clip > 0 else action
 
