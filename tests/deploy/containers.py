@@ -121,6 +121,17 @@ def image_id(image: str) -> str:
     return podman("image", "inspect", "--format", "{{.Id}}", image).stdout.decode().strip()
 
 
+def present_id(image: str) -> str | None:
+    out = podman("image", "inspect", "--format", "{{.Id}}", image, check=False)
+    return out.stdout.decode().strip() if out.returncode == 0 else None
+
+
+def drop_replaced(old: str | None, image: str) -> None:
+    """Remove the image a rebuild replaced (and its untagged parents), unless something still uses it."""
+    if old and old != present_id(image):
+        podman("rmi", old, check=False)
+
+
 class ComposeSocket:
     """`podman system service` on a private unix socket, for docker-compose (DOCKER_HOST)."""
 
@@ -216,7 +227,7 @@ def make_base(force: bool = False) -> dict:
     if not force and image_label(BASE_IMAGE) == inputs:
         return {"image": BASE_IMAGE, "built": False, "seconds": 0.0}
     mirror, suite = apt_mirror()
-    t0 = time.monotonic()
+    t0, old = time.monotonic(), present_id(BASE_IMAGE)
     STATE_DIR.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=STATE_DIR, prefix="rootfs-") as tmp:
         rootfs = Path(tmp) / "rootfs"
@@ -251,6 +262,7 @@ def make_base(force: bool = False) -> dict:
                "--change", "LABEL org.proctor.test.stand-in=python:3.11-slim from Debian packages (debootstrap)",
                "-", BASE_IMAGE, stdin=tar.stdout, timeout=600)
         tar.wait()
+    drop_replaced(old, BASE_IMAGE)
     return {"image": BASE_IMAGE, "built": True, "seconds": round(time.monotonic() - t0, 1)}
 
 
@@ -342,7 +354,7 @@ def make_project_image(force: bool = False) -> dict:
     inputs = project_inputs()
     if not force and all(image_label(i) == inputs for i in PROJECT_IMAGES):
         return {"image": PROJECT_IMAGES[0], "built": False, "seconds": 0.0}
-    t0 = time.monotonic()
+    t0, old = time.monotonic(), present_id(PROJECT_IMAGES[0])
     with tempfile.TemporaryDirectory(dir=STATE_DIR, prefix="context-") as tmp:
         context = Path(tmp)
         shutil.copy2(ROOT / "Dockerfile", context / "Dockerfile")
@@ -360,6 +372,7 @@ def make_project_image(force: bool = False) -> dict:
                                f"{out.stderr.decode(errors='replace')[-2000:]}")
     for name in PROJECT_IMAGES[1:]:
         podman("tag", PROJECT_IMAGES[0], name)
+    drop_replaced(old, PROJECT_IMAGES[0])
     return {"image": PROJECT_IMAGES[0], "built": True, "seconds": round(time.monotonic() - t0, 1)}
 
 
@@ -374,13 +387,14 @@ def make_router_image(force: bool = False) -> dict:
     inputs = router_inputs()
     if not force and all(image_label(i) == inputs for i in ROUTER_IMAGES):
         return {"image": ROUTER_IMAGES[0], "built": False, "seconds": 0.0}
-    t0 = time.monotonic()
+    t0, old = time.monotonic(), present_id(ROUTER_IMAGES[0])
     podman("build", *(["--no-cache"] if force else []), "--build-arg", f"PROCTOR_IMAGE={PROJECT_IMAGES[1]}", "--label", f"{INPUTS_LABEL}={inputs}",
            "--label", "org.proctor.test.stand-in=eclipse/zenoh:1.10.2 running proctor router",
            "-t", ROUTER_IMAGES[0], "-f", str(STAND_INS / "zenoh" / "Containerfile"), str(STAND_INS / "zenoh"),
            timeout=600)
     for name in ROUTER_IMAGES[1:]:
         podman("tag", ROUTER_IMAGES[0], name)
+    drop_replaced(old, ROUTER_IMAGES[0])
     return {"image": ROUTER_IMAGES[0], "built": True, "seconds": round(time.monotonic() - t0, 1)}
 
 
@@ -392,7 +406,11 @@ def ensure_images(force: bool = False) -> dict:
 
     with open(lock, "w") as f:
         fcntl.flock(f, fcntl.LOCK_EX)  # two tests (or a test and the CI's prebuild) never build at once
-        return {"base": make_base(force), "project": make_project_image(force), "router": make_router_image(force)}
+        before = {i: present_id(i) for i in (ROUTER_IMAGES[0], PROJECT_IMAGES[0], BASE_IMAGE)}
+        report = {"base": make_base(force), "project": make_project_image(force), "router": make_router_image(force)}
+        for image, old in before.items():  # the router's replaced image held the project's old one
+            drop_replaced(old, image)
+        return report
 
 
 # --- helpers for the tests ----------------------------------------------------------------------

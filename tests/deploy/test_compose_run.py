@@ -31,7 +31,9 @@ import pytest
 from tests.deploy import containers
 from tests.deploy.containers import ROOT, ComposeSocket, podman, wait_for
 
-pytestmark = pytest.mark.slow
+# slow; and a cold build of the images (debootstrap, torch from local wheels) can take 5-15 minutes on a busy
+# 2-core machine, longer than the suite's per-test timeout
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 STEPS = 1500
 SERVICES = ["zenoh-router", "learner", "actor-0", "actor-1", "supervisor", "evaluator", "dashboard"]
 

@@ -13,8 +13,8 @@ eclipse/zenoh:1.10.2 running the project's router with the manifests' config fil
 The system (router, learner, two actors, supervisor, evaluator, dashboard) trains its 1500 steps: the
 learner exits 0, the evaluator writes its row at the last step to its claim, `proctor watch` from the
 host logged in as `watcher` reads metrics through the router's pod address, and the dashboard answers.
-The experiment Job's cell 0 starts against the image and writes its run directory to its claim
-(then it is stopped: a whole cell is hours)."""
+The experiment Job's cell 0 starts against the image: its training starts and logs to its run directory
+on the Job's claim (then it is stopped: a whole cell is hours)."""
 import json
 import os
 import shutil
@@ -32,7 +32,9 @@ import yaml
 from tests.deploy import containers
 from tests.deploy.containers import ROOT, KubePods, render_kustomize, wait_for
 
-pytestmark = pytest.mark.slow
+# slow; and a cold build of the images (debootstrap, torch from local wheels) can take 5-15 minutes on a busy
+# 2-core machine, longer than the suite's per-test timeout
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 STEPS = 1500
 
 
@@ -159,9 +161,11 @@ def test_k8s_manifests_run_for_real(images, tmp_path):
         def progress():
             state = job.state(cell)
             assert state["Status"] == "running" or state["ExitCode"] == 0, job.logs(cell)[-3000:]
-            return any((data / "runs").rglob("*")) if (data / "runs").exists() else False
+            logs = list((data / "runs").rglob("train.log")) if (data / "runs").exists() else []
+            return [line for f in logs for line in f.read_text().splitlines() if "[train]" in line and "started" in line]
 
-        wait_for(progress, 300, 2, "experiment cell 0 writing its run directory")
+        started = wait_for(progress, 300, 2, "experiment cell 0's training started in its run directory")
+        record["job_cell"] = started[0][:160]
         record["job_cell_seconds"] = round(time.monotonic() - t1, 1)
     except BaseException:
         print(job.logs(f"{job.name}-{pod['pod']}-cell")[-3000:])
