@@ -426,9 +426,10 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
         "human_lost": a["human_produced"] - unique_human - human_after_end,
         "human_steps": summary.get("human_steps"), "budget": summary.get("budget"), "budget_used": used,
         "oracle_steps": oracle, "station_steps": spent.get("human_steps"),
-        # exact: the supervisor counted every intervention step the learner holds, once (oracle and
-        # stations), and the oracle stayed within the budget (a station's steps are never refused)
-        "budget_exact": (used is not None and summary.get("human_steps") == used
+        # exact: the supervisor counted every intervention step the actors took, once (oracle and
+        # stations: their outbox counters), and the oracle stayed within the budget (a station's
+        # steps are never refused); with human_lost 0 the learner holds them all but those beyond the end
+        "budget_exact": (used is not None and used == a["human_produced"]
                          and oracle is not None and oracle <= (summary.get("budget") or 0)),
         "exit_code": code, "final_return": summary.get("final_return"), "complete": summary.get("complete"),
         "env_steps": summary.get("env_steps"), "restarts": restarts, "unacked_at_end": a["unacked"],

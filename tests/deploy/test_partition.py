@@ -45,9 +45,9 @@ def test_a_partitioned_actor_host_holds_loses_nothing_and_resumes(tmp_path):
     assert report["exit_code"] == 0, log
     assert report["transitions_produced"] >= 1200
     assert (report["lost"], report["duplicates"], report["human_lost"]) == (0, 0, 0), report
-    # the supervisor counted every intervention step the learner holds, the station's too (none
+    # the supervisor counted every intervention step the actors took, the station's too (none
     # twice across the cut), and the oracle stayed within the budget
-    assert report["budget_exact"] and report["budget_used"] == report["human_steps"], report
+    assert report["budget_exact"] and report["budget_used"] == report["human_produced"], report
     assert report["oracle_steps"] <= report["budget"] and report["station_steps"] >= station["steps_before_cut"]
     assert report["human_produced"] >= station["steps_before_cut"] > 0
     # the actor behind the cut held by its own watchdog, within its deadline of the cut ...
