@@ -546,6 +546,9 @@ class PartitionStation:
         K = Keys(self.tc.prefix)
         with open_session(self.tc) as session:
             states = _StateLog(session, K.state(self.actor))
+            every: dict[str, list[float]] = {}  # every actor's state receipts: when each came back after the heal
+            session.declare_subscriber(K.state("*"), lambda smp: every.setdefault(
+                Keys.actor_of(str(smp.key_expr)), []).append(time.time()))
             cmd_pub = session.declare_publisher(K.cmd(self.actor), congestion_control=zenoh.CongestionControl.BLOCK,
                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
             hb_pub = session.declare_publisher(K.heartbeat, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -637,6 +640,11 @@ class PartitionStation:
                 # the actor's states that reached the central host while the link was cut (half a
                 # second after the cut: what was already on its way may arrive)
                 states_during_cut=sum(1 for t, _ in list(states.items) if cut_at + 0.5 < t <= healed_at),
+                # per actor: seconds from the heal to its first state here (None: none yet), and
+                # whether its states came during the cut (an actor on another host: yes)
+                back_after_heal_s={a: (round(min(x for x in ts if x > healed_at) - healed_at, 3)
+                                       if any(x > healed_at for x in ts) else None) for a, ts in sorted(every.items())},
+                heard_during_cut={a: any(cut_at + 0.5 < x <= healed_at for x in ts) for a, ts in sorted(every.items())},
                 moves_after_heal=moved, cmd_seq_advances_after_heal=seq_moves)
             self._release(session, K, st)
             st2, state2, takeover2_s = self._takeover(session, K, states, hb_pub)
