@@ -89,6 +89,7 @@ def test_train_shows_a_bar_on_a_terminal(tmp_path):
     assert not PLAIN.search(out)
 
 
+@pytest.mark.slow  # a second `proctor train` run (~20 s); the plain lines themselves: test_plain_lines_every_tenth_with_rate_and_eta_then_a_last_line
 @pytest.mark.timeout(300)
 def test_train_prints_plain_lines_into_a_pipe(tmp_path):
     code, out = run_in_pipe(TRAIN + ["--run-dir", str(tmp_path / "run")])

@@ -16,7 +16,9 @@ def router():
     import zenoh
 
     endpoint = free_tcp_endpoint()
-    with zenoh.open(router_config(endpoint)):
+    # nothing to scout (no multicast, no gossip, no connect endpoints): open at once instead of
+    # waiting zenoh's scouting delay (500 ms) in every test
+    with zenoh.open(router_config(endpoint, {"scouting/delay": 0})):
         yield endpoint
 
 
