@@ -9,6 +9,12 @@ magnitude ~0.5 (ulp 6e-8), and it does not grow with the number of updates. Asse
 WEIGHT_ATOL = 1e-6, 16x that, and far below what a wrong term leaves: one update with a wrong batch
 or a missing term moves weights by ~2·lr = 6e-4 (Adam's first step is lr·sign(g)), and
 `test_a_wrong_term_is_caught` checks that the comparison sees a change that small.
+
+At the bench's sizes (256x256 nets, batch 256) SAC stays as close (1.5e-7 after 300 updates), but
+GAIL-SAC's weights part after ~70 updates (4e-5 at 80, 7e-3 at 200): a pre-activation within
+rounding of 0 takes the other side of a ReLU, and Adam amplifies the changed gradient. That is the
+update's own sensitivity to rounding, not a difference of the backends: the fused backend against
+itself with every weight moved by one ulp parts the same way (1e-5 at 60, 6e-3 at 200).
 """
 from __future__ import annotations
 
