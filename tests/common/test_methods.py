@@ -14,7 +14,8 @@ At the bench's sizes (256x256 nets, batch 256) SAC stays as close (1.5e-7 after 
 GAIL-SAC's weights part after ~70 updates (4e-5 at 80, 7e-3 at 200): a pre-activation within
 rounding of 0 takes the other side of a ReLU, and Adam amplifies the changed gradient. That is the
 update's own sensitivity to rounding, not a difference of the backends: the fused backend against
-itself with every weight moved by one ulp parts the same way (1e-5 at 60, 6e-3 at 200).
+itself with every weight moved by one ulp parts the same way (1e-5 at 60, 6e-3 at 200). After 150
+updates: 3.3e-3 and 3.7e-3 (`pytest -s -k full_size tests/common/test_methods.py` prints them).
 """
 from __future__ import annotations
 
@@ -144,3 +145,28 @@ def test_compiled_objectives_match_fused(method):
     for _ in range(20):
         ma, mb = a.update(1), b.update(1)
     assert_same_run(a, b, ma, mb)
+
+
+@pytest.mark.slow  # three GAIL-SAC learners at the bench's sizes, 150 updates each
+def test_at_full_size_the_backends_part_no_more_than_the_fused_one_from_itself_one_ulp_apart():
+    """The module docstring's figures: fused vs autograd, and fused vs fused with every weight one ulp off."""
+    from proctor.bench_learner import BUFFER_FILL, _random_transitions
+
+    def full(backend):
+        ln = Learner(10, 3, LearnerConfig(method="gail_sac", learning_starts=0, buffer_capacity=BUFFER_FILL, backend=backend))
+        ln.ingest(_random_transitions(BUFFER_FILL, 10, 3, 0.2, 0))
+        return ln
+
+    fused, autograd, nudged = full("fused"), full("autograd"), full("fused")
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for name in ("actor", "critic", "disc"):
+            for p in getattr(nudged, name).parameters():
+                towards = torch.where(torch.rand(p.shape, generator=gen) < 0.5, float("inf"), -float("inf"))
+                p.copy_(torch.nextafter(p, towards))
+        nudged.critic_target.load_state_dict(nudged.critic.state_dict())
+    for ln in (fused, autograd, nudged):
+        ln.update(150)
+    between, within = max_weight_difference(fused, autograd)[0], max_weight_difference(fused, nudged)[0]
+    print(f"after 150 updates: fused vs autograd {between:.2g}, fused vs fused one ulp apart {within:.2g}")
+    assert between <= 10 * max(within, WEIGHT_ATOL)
