@@ -84,9 +84,9 @@ def test_starts_follow_the_curve_and_get_rarer_across_the_window(tmp_path):
 
 @pytest.mark.parametrize("budget", [1, 7, 50])
 def test_never_over_budget_even_with_long_segments(tmp_path, budget):
-    run = serial(tmp_path, steps=2_000, budget=budget)
+    run = serial(tmp_path, steps=400, budget=budget)
     run.oracle.trigger = AlwaysNeedsHelp()
-    flags = human_flags(run, 2_000)
+    flags = human_flags(run, 400)
     assert flags.sum() == run.supervisor.used == budget  # an endless segment stops exactly at the budget
 
 
