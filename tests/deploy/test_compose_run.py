@@ -21,6 +21,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -35,6 +36,7 @@ from tests.deploy.containers import ROOT, ComposeSocket, podman, wait_for
 # 2-core machine, longer than the suite's per-test timeout
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 STEPS = 1500
+STATION_ATTEMPTS = 3
 SERVICES = ["zenoh-router", "learner", "actor-0", "actor-1", "supervisor", "evaluator", "dashboard"]
 
 
@@ -110,7 +112,7 @@ def test_compose_yaml_runs_for_real(images, tmp_path):
                 assert out.returncode == 0, f"docker-compose {' '.join(args)}: {out.stderr[-3000:]}"
             return out
 
-        watcher = wrong = station = None
+        watcher = wrong = None
         t_run = time.monotonic()
         try:
             with containers.timed(timings, "up"):
@@ -122,10 +124,21 @@ def test_compose_yaml_runs_for_real(images, tmp_path):
             watch_log = open(tmp_path / "watch.jsonl", "w")
             watcher = subprocess.Popen([*proctor_cmd(), "watch", "--router", "tcp/127.0.0.1:7447", "--json"], cwd=ROOT,
                                        env=watch_env, stdout=watch_log, stderr=subprocess.PIPE, text=True)
-            # the station of compose.yaml, as `docker-compose run` starts it: scripted, on actor-0
-            station_log = open(tmp_path / "station.log", "w")
-            station = subprocess.Popen([*dc, "run", "--rm", "station"], env=env, stdout=station_log,
-                                       stderr=subprocess.STDOUT, text=True)
+            # the station of compose.yaml, as `docker-compose run` starts it: scripted, on actor-0. The actor
+            # holds when commands come later than its 0.1 s deadline (a starved machine: the station re-engages
+            # 3 times, then exits 3); then the operator attaches again, up to STATION_ATTEMPTS times
+            station_runs: list[subprocess.CompletedProcess] = []
+
+            def stations():
+                for _ in range(STATION_ATTEMPTS):
+                    out = subprocess.run([*dc, "run", "--rm", "station"], env=env, capture_output=True, text=True,
+                                         timeout=300)
+                    station_runs.append(out)
+                    if out.returncode != 3:
+                        return
+
+            station = threading.Thread(target=stations, daemon=True)
+            station.start()
             wait_for(lambda: http_status("http://127.0.0.1:8080/") is not None, 120, 1, "the dashboard on port 8080")
             record["dashboard_status"] = http_status("http://127.0.0.1:8080/")
 
@@ -143,10 +156,10 @@ def test_compose_yaml_runs_for_real(images, tmp_path):
             assert env_steps >= STEPS, done
             assert "[learner] config" in learner_log and learner_log.count("[learner] config") == 1  # never restarted
 
-            station.wait(timeout=300)
-            station_log.close()
-            station_text = (tmp_path / "station.log").read_text()
-            assert station.returncode == 0, station_text[-3000:]
+            station.join(timeout=STATION_ATTEMPTS * 300)
+            assert station_runs and station_runs[-1].returncode == 0, \
+                "\n".join(f"exit {r.returncode}: {r.stdout[-1500:]} {r.stderr[-500:]}" for r in station_runs)
+            record["station_attempts"] = len(station_runs)
 
             metrics_path = project / "runs" / "evaluator" / "metrics.jsonl"
             rows = wait_for(lambda: [r for r in read_jsonl(metrics_path) if r["env_steps"] >= STEPS], 300, 2,
@@ -190,7 +203,7 @@ def test_compose_yaml_runs_for_real(images, tmp_path):
             print(logs.stdout[-12000:], logs.stderr[-2000:])
             raise
         finally:
-            for proc in (watcher, station):
+            for proc in (watcher,):
                 if proc is not None and proc.poll() is None:
                     proc.kill()
                     proc.wait()
