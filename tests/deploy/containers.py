@@ -679,11 +679,11 @@ class KubePods:
     def down(self) -> None:
         """Remove every container, the network and the volumes this run made."""
         for container in list(self.started.values())[::-1]:
-            podman("rm", "-f", "-t", "5", container, check=False, timeout=120)
+            podman("rm", "-f", "-v", "-t", "5", container, check=False, timeout=120)
         out = podman("ps", "-a", "--format", "{{.Names}}", check=False)
         for container in out.stdout.decode().split():
             if container.startswith(self.name + "-"):
-                podman("rm", "-f", "-t", "5", container, check=False, timeout=120)
+                podman("rm", "-f", "-v", "-t", "5", container, check=False, timeout=120)
         podman("network", "rm", "-f", self.network, check=False)
         for volume in self.volumes:
             podman("volume", "rm", "-f", volume, check=False)
