@@ -13,6 +13,8 @@ eclipse/zenoh:1.10.2 running the project's router with the manifests' config fil
 The system (router, learner, two actors, supervisor, evaluator, dashboard) trains its 1500 steps: the
 learner exits 0, the evaluator writes its row at the last step to its claim, `proctor watch` from the
 host logged in as `watcher` reads metrics through the router's pod address, and the dashboard answers.
+Restarted as its Deployment restarts it (restartPolicy Always, after exit 0 too), the learner resumes
+from its checkpoint on its claim and stops again, exit 0, without training more.
 The experiment Job's cell 0 starts against the image: its training starts and logs to its run directory
 on the Job's claim (then it is stopped: a whole cell is hours)."""
 import json
@@ -134,6 +136,17 @@ def test_k8s_manifests_run_for_real(images, tmp_path):
             return [r for r in rows if r["env_steps"] >= STEPS]
 
         final = wait_for(last_row, 300, 2, "the evaluator's row at the last step")[-1]
+        # a Deployment's pod restarts when its container exits, 0 included (restartPolicy Always): the
+        # learner restarted on its claim resumes from its checkpoint and stops again without training more
+        restarted_at = time.monotonic()
+        containers.podman("start", c["learner-pod"])
+        state = wait_for(lambda: exited(c["learner-pod"]), 300, 1, "the restarted learner stopping")
+        both = run.logs(c["learner-pod"])
+        assert state["ExitCode"] == 0, both[-3000:]
+        assert both.count("[learner] config") == 2 and "[learner] resumed from" in both, both[-3000:]
+        record["learner_restart"] = {"seconds": round(time.monotonic() - restarted_at, 1),
+                                     "log": [line[:100] for line in both.splitlines()
+                                             if line.startswith(("[learner] done", "[learner] resumed"))]}
         assert (final["task"], final["method"]) == ("active_track", "gail_sac")  # the ConfigMap's settings
         for p in ("supervisor-pod", "actor-0", "actor-1", "dashboard-pod", "zenoh-router-pod"):
             state = run.state(c[p])
