@@ -181,6 +181,8 @@ class ComposeSocket:
                 self.proc.kill()
                 self.proc.wait()
         self.path.unlink(missing_ok=True)
+        if exc[0] is None:
+            self.log.unlink(missing_ok=True)
 
 
 # --- the base stand-in: python:3.11-slim from Debian's packages ----------------------------------
