@@ -38,7 +38,11 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
+
+from tests.deploy.dockerfile import dockerfile_sources
 
 ROOT = Path(__file__).resolve().parents[2]
 STAND_INS = Path(__file__).resolve().parent / "stand-ins"
@@ -270,20 +274,6 @@ def make_base(force: bool = False) -> dict:
 
 # --- the project's image, from the real Dockerfile ----------------------------------------------
 
-def dockerfile_sources(dockerfile: Path = ROOT / "Dockerfile") -> list[str]:
-    """The repository paths the Dockerfile's COPY lines copy (ADD is refused: it could fetch URLs)."""
-    sources = []
-    for line in dockerfile.read_text().splitlines():
-        words = line.split()
-        if not words or words[0].upper() not in ("COPY", "ADD"):
-            continue
-        if words[0].upper() == "ADD":
-            raise RuntimeError(f"the Dockerfile uses ADD ({line!r}): teach dockerfile_sources")
-        args = [w for w in words[1:] if not w.startswith("--")]
-        sources += args[:-1]
-    return sources
-
-
 def tree_digest(paths: list[Path], root: Path = ROOT) -> str:
     """A hash of the files under these paths (names and contents), caches and bytecode left out."""
     h = hashlib.sha256()
@@ -346,7 +336,7 @@ def local_index_root(index: Path) -> Path:
 
 
 def project_inputs() -> str:
-    paths = [ROOT / "Dockerfile", *(ROOT / s for s in dockerfile_sources())]
+    paths = [ROOT / "Dockerfile", *(ROOT / s for s in dockerfile_sources(ROOT / "Dockerfile"))]
     return hashlib.sha256(f"{tree_digest(paths)} {image_id(BASE_IMAGE)}".encode()).hexdigest()[:16]
 
 
@@ -360,7 +350,7 @@ def make_project_image(force: bool = False) -> dict:
     with tempfile.TemporaryDirectory(dir=STATE_DIR, prefix="context-") as tmp:
         context = Path(tmp)
         shutil.copy2(ROOT / "Dockerfile", context / "Dockerfile")
-        for source in dockerfile_sources():
+        for source in dockerfile_sources(ROOT / "Dockerfile"):
             src = ROOT / source
             if src.is_dir():
                 shutil.copytree(src, context / source, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
@@ -427,6 +417,17 @@ def port_free(port: int, host: str = "0.0.0.0") -> bool:
             return True
         except OSError:
             return False
+
+
+def http_status(url: str) -> int | None:
+    """The HTTP status a GET of `url` answers, None while nothing answers."""
+    try:
+        with urllib.request.urlopen(url, timeout=3) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+    except OSError:
+        return None
 
 
 def wait_for(predicate, timeout: float, interval: float = 0.5, what: str = "condition"):

@@ -23,14 +23,12 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from tests.deploy import containers
-from tests.deploy.containers import ROOT, ComposeSocket, podman, wait_for
+from tests.deploy.containers import ROOT, http_status, ComposeSocket, podman, wait_for
 
 # slow; and a cold build of the images (debootstrap, torch from local wheels) can take 5-15 minutes on a busy
 # 2-core machine, longer than the suite's per-test timeout
@@ -73,16 +71,6 @@ def read_jsonl(path: Path) -> list[dict]:
         except json.JSONDecodeError:
             pass  # a torn last line while it is being written
     return rows
-
-
-def http_status(url: str) -> int | None:
-    try:
-        with urllib.request.urlopen(url, timeout=3) as r:
-            return r.status
-    except urllib.error.HTTPError as e:
-        return e.code
-    except OSError:
-        return None
 
 
 def test_compose_yaml_runs_for_real(images, tmp_path):

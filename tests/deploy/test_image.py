@@ -53,6 +53,7 @@ from services.up import interpolate
 from tests.deploy.test_k8s import K8S, PROCTOR_IMAGE, RUNTIME_VALUES, by_kind, containers, expand, pod_spec, \
     render_ourselves
 from tests.services.processes import wait_for
+from tests.deploy.dockerfile import Image, read_dockerfile
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKERFILE = ROOT / "Dockerfile"
@@ -64,63 +65,6 @@ class ImageIncomplete(AssertionError):
 
 # ---------------------------------------------------------------------------------------------------
 # the Dockerfile, and the wheel it makes
-
-def dockerfile_instructions(path: Path) -> list[tuple[str, str]]:
-    """(INSTRUCTION, arguments) of a Dockerfile, continuation lines joined, comments dropped."""
-    out, pending = [], ""
-    for line in path.read_text().splitlines():
-        if not pending and (not line.strip() or line.lstrip().startswith("#")):
-            continue
-        if line.rstrip().endswith("\\"):
-            pending += line.rstrip()[:-1] + " "
-            continue
-        line, pending = pending + line, ""
-        word, _, rest = line.strip().partition(" ")
-        out.append((word.upper(), rest.strip()))
-    return out
-
-
-def _words(arguments: str) -> list[str]:
-    """The words of an instruction in either form: JSON (exec) or shell."""
-    return json.loads(arguments) if arguments.startswith("[") else shlex.split(arguments)
-
-
-@dataclass
-class Image:
-    """What a Dockerfile makes of a build context, as far as the product is concerned."""
-
-    workdir: str = "/"
-    env: dict = field(default_factory=dict)
-    copies: list = field(default_factory=list)
-    """(sources, destination) of each COPY, in order"""
-    installs: list = field(default_factory=list)
-    """the RUN lines that pip-install"""
-    entrypoint: list = field(default_factory=list)
-    cmd: list = field(default_factory=list)
-
-
-def read_dockerfile(path: Path) -> Image:
-    """The WORKDIR, ENV, COPY, pip-install, ENTRYPOINT and CMD lines of a single-stage Dockerfile."""
-    image = Image()
-    for word, args in dockerfile_instructions(path):
-        if word == "WORKDIR":
-            image.workdir = os.path.join(image.workdir, args)
-        elif word == "ENV":
-            parts = shlex.split(args)
-            if parts and "=" not in parts[0]:  # the old form: ENV KEY VALUE
-                image.env[parts[0]] = args.split(None, 1)[1]
-            else:
-                image.env.update(p.split("=", 1) for p in parts)
-        elif word in ("COPY", "ADD"):
-            parts = [p for p in _words(args) if not p.startswith("--")]
-            assert not any(p.startswith("--from") for p in _words(args)), "multi-stage builds: teach read_dockerfile"
-            image.copies.append((parts[:-1], parts[-1]))
-        elif word == "RUN" and "pip install" in args:
-            image.installs.append(args)
-        elif word in ("ENTRYPOINT", "CMD"):
-            setattr(image, word.lower(), _words(args))
-    return image
-
 
 def stage_build(dockerfile: Path, context: Path, stage: Path) -> Path:
     """Copy exactly what the Dockerfile's COPY lines copy from `context` into `stage` (a stand-in for

@@ -24,15 +24,13 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
 import yaml
 
 from tests.deploy import containers
-from tests.deploy.containers import ROOT, KubePods, render_kustomize, wait_for
+from tests.deploy.containers import ROOT, http_status, KubePods, render_kustomize, wait_for
 
 # slow; and a cold build of the images (debootstrap, torch from local wheels) can take 5-15 minutes on a busy
 # 2-core machine, longer than the suite's per-test timeout
@@ -64,16 +62,6 @@ def tcp_open(host: str, port: int) -> bool:
             return True
     except OSError:
         return False
-
-
-def http_status(url: str) -> int | None:
-    try:
-        with urllib.request.urlopen(url, timeout=3) as r:
-            return r.status
-    except urllib.error.HTTPError as e:
-        return e.code
-    except OSError:
-        return None
 
 
 def overlay(tmp_path: Path, base: Path, steps: int) -> Path:
