@@ -372,7 +372,9 @@ def replay_figures(run_dir: Path) -> dict:
     state = torch.load(path, map_location="cpu", weights_only=True)
     replay = state["learner"]["replay"]
     out = {"transitions_in_replay": 0, "human_in_replay": 0, "duplicates": 0, "human_duplicates": 0,
-           "after_done_batches": int(state.get("counters", {}).get("after_done", 0))}
+           "after_done_batches": int(state.get("counters", {}).get("after_done", 0)),
+           "batches": set()}  # (actor name, batch seq) of every batch the replay holds
+    names = {int(stream["index"]): actor for actor, stream in state.get("actors", {}).items()}
     seen: set[bytes] = set()
     for part in ("agent", "human"):
         data = {k: np.asarray(v) for k, v in replay[part]["data"].items()}
@@ -380,6 +382,8 @@ def replay_figures(run_dir: Path) -> dict:
         rows = [data[k][:n].reshape(n, -1).astype(np.float64) for k in ("actor_id", "seq", "obs", "action", "reward")]
         packed = np.ascontiguousarray(np.concatenate(rows, axis=1))
         human = np.asarray(data["human"][:n]).astype(bool).reshape(n)
+        ids, seqs = np.asarray(data["actor_id"][:n]).reshape(n), np.asarray(data["seq"][:n]).reshape(n)
+        out["batches"].update((names.get(int(i)), int(q)) for i, q in set(zip(ids.tolist(), seqs.tolist())))
         for i in range(n):
             key = hashlib.blake2b(packed[i].tobytes(), digest_size=16).digest()
             if key in seen:
@@ -394,12 +398,24 @@ def replay_figures(run_dir: Path) -> dict:
 def actor_figures(run_dir: Path) -> dict:
     from services.actor.outbox import read_counters
 
-    out = {"transitions_produced": 0, "human_produced": 0, "unacked": 0, "unacked_transitions": 0, "unacked_human": 0}
+    out = {"transitions_produced": 0, "human_produced": 0, "unacked": 0, "unacked_transitions": 0, "unacked_human": 0,
+           "unacked_batches": {}}
     for d in sorted((run_dir / "actors").glob("*")):
         c = read_counters(d)
         for k in out:
-            out[k] += int(c.get(k, 0))
+            if k == "unacked_batches":
+                out[k].update({(d.name, int(seq)): counts for seq, counts in c.get(k, {}).items()})
+            else:
+                out[k] += int(c.get(k, 0))
     return out
+
+
+def beyond_the_end(a: dict, r: dict) -> tuple[int, int, int]:
+    """(batches, transitions, human transitions) the actors hold unacknowledged that the replay lacks:
+    their last batches that crossed the run's end. An unacknowledged batch the replay holds is not one
+    of them: the learner took it, and its acknowledgement was lost as the run stopped."""
+    missing = [counts for key, counts in a["unacked_batches"].items() if key not in r["batches"]]
+    return len(missing), sum(n for n, _ in missing), sum(h for _, h in missing)
 
 
 def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
@@ -417,8 +433,9 @@ def run_figures(run_dir: Path, code: int, wall_s: float) -> dict:
     unique, unique_human = r["transitions_in_replay"] - r["duplicates"], r["human_in_replay"] - r["human_duplicates"]
     # The actors' last batches can cross the run's end: the finished learner declines them (counted
     # `after_done`) and they stay unacknowledged. Those are beyond the run, not lost.
-    ended = bool(summary.get("complete")) and r["after_done_batches"] >= a["unacked"]
-    after_end, human_after_end = (a["unacked_transitions"], a["unacked_human"]) if ended else (0, 0)
+    missing_batches, missing, missing_human = beyond_the_end(a, r)
+    ended = bool(summary.get("complete")) and r["after_done_batches"] >= missing_batches
+    after_end, human_after_end = (missing, missing_human) if ended else (0, 0)
     return {
         "transitions_produced": a["transitions_produced"], "transitions_in_replay": r["transitions_in_replay"],
         "lost": a["transitions_produced"] - unique - after_end, "duplicates": r["duplicates"],

@@ -173,4 +173,5 @@ def read_counters(run_dir) -> dict:
     return {"incarnation": state["incarnation"], "next_seq": state["next_seq"],
             "transitions_produced": state["produced"], "human_produced": state["human"],
             "unacked": len(unacked), "unacked_transitions": sum(n for n, _ in unacked.values()),
-            "unacked_human": sum(h for _, h in unacked.values())}
+            "unacked_human": sum(h for _, h in unacked.values()),
+            "unacked_batches": {s: list(v) for s, v in sorted(unacked.items())}}

@@ -30,7 +30,7 @@ def test_a_partitioned_actor_host_holds_loses_nothing_and_resumes(tmp_path):
     require_mesh()
     out = subprocess.run(
         [sys.executable, "-m", "proctor.cli", "chaos", "--hosts", "3", "--partition", "15", "--actors", "4",
-         "--steps", "1200", "--no-baseline", "--no-mesh-bench", "--seed", "3", "--run-dir", str(tmp_path), "--json"],
+         "--steps", "2400", "--no-baseline", "--no-mesh-bench", "--seed", "3", "--run-dir", str(tmp_path), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=1150)
     assert out.stdout.strip(), out.stderr[-3000:]
     report = json.loads(out.stdout.strip().splitlines()[-1])
@@ -43,7 +43,7 @@ def test_a_partitioned_actor_host_holds_loses_nothing_and_resumes(tmp_path):
     assert station["states_during_cut"] == 0, station  # the actor's states stopped while cut off
     # the run: nothing lost, nothing twice, the budget exact, exit 0
     assert report["exit_code"] == 0, log
-    assert report["transitions_produced"] >= 1200
+    assert report["transitions_produced"] >= 2400
     assert (report["lost"], report["duplicates"], report["human_lost"]) == (0, 0, 0), report
     # the supervisor counted every intervention step the actors took, the station's too (none
     # twice across the cut), and the oracle stayed within the budget
