@@ -475,8 +475,7 @@ RUNS_TO_COMPLETION = ("attach",)
 STOPPED_ONCE_UP = ("experiment",)
 
 
-@pytest.mark.slow  # container runs (~1 min)
-@pytest.mark.timeout(420)
+@pytest.mark.timeout(420)  # in make test: 35-60 s (every service of both deployments from the wheel)
 def test_every_command_of_compose_and_k8s_starts_from_the_image(image_install, tmp_path):
     image, venv = image_install
     runner = ImageRunner(image, venv, tmp_path)
