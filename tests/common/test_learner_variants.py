@@ -8,6 +8,7 @@ is a knob too). Both sides run here, so the comparison holds on any CPU and libr
 written down on another machine would not (float kernels differ between CPUs and builds).
 """
 import hashlib
+import inspect
 import io
 import math
 import pickle
@@ -59,19 +60,14 @@ _OLD_RUN = textwrap.dedent("""
     import common.learner
     assert common.learner.__file__.startswith(sys.argv[1]), common.learner.__file__
     from common.learner import Learner, LearnerConfig
+""") + inspect.getsource(digest) + textwrap.dedent("""
     cfg, data = pickle.load(open(sys.argv[2], "rb"))
     for method, batch in data.items():
         learner = Learner(cfg["obs"], cfg["act"], LearnerConfig(method=method, **cfg["kw"]))
         learner.ingest(batch)
         learner.update(40)
-        h = hashlib.sha256()
-        for name in ("actor", "critic", "critic_target", "disc"):
-            for k, v in sorted(getattr(learner, name).state_dict().items()):
-                h.update(f"{name}.{k}".encode())
-                h.update(v.detach().numpy().astype("<f4").tobytes())
-        h.update(learner.log_alpha.detach().numpy().astype("<f4").tobytes())
-        print(method, h.hexdigest())
-""")
+        print(method, digest(learner))
+""")  # digest() is this module's own, so both runs hash the weights the same way
 
 
 @pytest.fixture(scope="module")
