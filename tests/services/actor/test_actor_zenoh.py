@@ -295,7 +295,10 @@ def test_agent_mode_is_fast_unwatched_and_real_time_while_a_station_watches(rout
 def test_paced_human_holds_within_the_deadline_after_the_last_command(router, session, actor_factory):
     states = Collector(session, K.state("a1"), "state")
     control_pub, cmd_pub = session.declare_publisher(K.control("a1")), session.declare_publisher(K.cmd("a1"))
-    with actor_factory(deadline=0.1):
+    # 0.2 s rather than the default 0.1 s: this test is the station, and on a loaded machine (make
+    # test's two workers on two cores) its answer to a state can take longer than 0.1 s
+    deadline = 0.2
+    with actor_factory(deadline=deadline):
         states.wait_for(lambda s: s["env_steps"] > 0, what="first steps")
         control_pub.put(encode("control", {"actor": "a1", "mode": "human", "station": "s1", "epoch": 1,
                                            "sent": time.time()}))
@@ -308,9 +311,9 @@ def test_paced_human_holds_within_the_deadline_after_the_last_command(router, se
             assert s["mode"] == "human", _brief(s)
         hold = states.wait_for(lambda s: s["mode"] == "hold", timeout=5, what="hold")
     latency = hold["sent"] - last_sent
-    print(f"paced: hold {1e3 * latency:.1f} ms after the last command (deadline 100 ms)")
+    print(f"paced: hold {1e3 * latency:.1f} ms after the last command (deadline {1e3 * deadline:.0f} ms)")
     assert human_steps(hold) == 45 and hold["info"]["stats"]["holds"] == 1
-    assert 0.1 <= latency <= 0.14, latency
+    assert deadline <= latency <= deadline + 0.04, latency
 
 
 def frames_count(s):
