@@ -19,7 +19,8 @@ Afterwards it counts, for each run, from the services' own durable files:
 - `transitions_produced`, `human_produced`: the actors' outbox counters (services/actor/outbox.py);
 - `transitions_in_replay`, `duplicates`: the learner's final checkpoint, where a duplicate is a
   replay row equal to another (same actor, batch seq, observation, action and reward);
-- `lost` = produced - (in replay - duplicates), `human_lost` likewise for human transitions;
+- `lost` = produced - (in replay - duplicates) - beyond the end (the actors' unacknowledged batches
+  that the replay lacks, once the finished learner has declined them), `human_lost` likewise;
 - `human_steps`, `budget`, `final_return` from `<run-dir>/summary.json`, and `proctor up`'s exit code.
 
 On several hosts (`--hosts N`, N > 1; proctor/mesh.py, needs root, iproute2 and nftables) the runs
@@ -398,16 +399,14 @@ def replay_figures(run_dir: Path) -> dict:
 def actor_figures(run_dir: Path) -> dict:
     from services.actor.outbox import read_counters
 
-    out = {"transitions_produced": 0, "human_produced": 0, "unacked": 0, "unacked_transitions": 0, "unacked_human": 0,
-           "unacked_batches": {}}
+    out = {"transitions_produced": 0, "human_produced": 0, "unacked": 0, "unacked_transitions": 0, "unacked_human": 0}
+    batches = {}  # (actor id, seq) -> (transitions, human) of each unacknowledged batch
     for d in sorted((run_dir / "actors").glob("*")):
         c = read_counters(d)
         for k in out:
-            if k == "unacked_batches":
-                out[k].update({(d.name, int(seq)): counts for seq, counts in c.get(k, {}).items()})
-            else:
-                out[k] += int(c.get(k, 0))
-    return out
+            out[k] += int(c.get(k, 0))
+        batches.update({(d.name, int(seq)): counts for seq, counts in c.get("unacked_batches", {}).items()})
+    return {**out, "unacked_batches": batches}
 
 
 def beyond_the_end(a: dict, r: dict) -> tuple[int, int, int]:
